@@ -1,0 +1,48 @@
+"""Framework-free mathematics of the active-inference agents: imports torch only.
+
+Both adapters, :mod:`sb3_aif` and :mod:`torchrl_aif`, use these pieces; neither re-derives a formula.
+"""
+
+from aif_core.ensemble import EnsembleLinear, GaussianEnsemble, Normalizer
+from aif_core.objectives import (
+    IG_ESTIMATORS,
+    OBJECTIVES,
+    Objective,
+    efe_log_preference,
+    ensemble_variance,
+    feef_extrinsic_kl,
+    information_gain,
+    knn_information_gain,
+)
+from aif_core.planners import UPDATES, PlanResult, SequencePlanner, gaussian_kl, shift_plan
+from aif_core.reward import RewardFn, RewardModel
+from aif_core.rollout import SequenceScores, imagine_step, score_sequences
+from aif_core.training import FitResult, check_finite, fit_ensemble, fit_reward
+
+__all__ = [
+    "IG_ESTIMATORS",
+    "OBJECTIVES",
+    "UPDATES",
+    "EnsembleLinear",
+    "FitResult",
+    "GaussianEnsemble",
+    "Normalizer",
+    "Objective",
+    "PlanResult",
+    "RewardFn",
+    "RewardModel",
+    "SequencePlanner",
+    "SequenceScores",
+    "check_finite",
+    "efe_log_preference",
+    "ensemble_variance",
+    "feef_extrinsic_kl",
+    "fit_ensemble",
+    "fit_reward",
+    "gaussian_kl",
+    "imagine_step",
+    "information_gain",
+    "knn_information_gain",
+    "score_sequences",
+    "shift_plan",
+]

@@ -1,0 +1,183 @@
+"""Probabilistic ensemble transition model p(s_{t+1} | s_t, a_t, theta) (thesis §3.4.5, SPEC §1).
+
+The E members are particles of p(theta | D). Every member predicts a diagonal Gaussian over the *state
+delta* s_{t+1} - s_t. All members are evaluated together: weights are stacked along a leading ensemble
+dimension and every layer is one batched matmul (``th.baddbmm``), never a Python loop over members.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch as th
+from torch import nn
+from torch.nn import functional as F
+
+
+class Normalizer(nn.Module):
+    """Per-dimension affine normaliser whose statistics are fitted to data.
+
+    :param dim: number of features.
+    :param eps: lower bound of the standard deviation, so constant features do not divide by zero.
+    """
+
+    def __init__(self, dim: int, eps: float = 1e-6) -> None:
+        super().__init__()
+        self.eps = eps
+        self.register_buffer("mean", th.zeros(dim))
+        self.register_buffer("std", th.ones(dim))
+
+    @th.no_grad()
+    def fit(self, data: th.Tensor) -> None:
+        """Set the statistics to those of ``data`` of shape (N, dim)."""
+        self.mean.copy_(data.mean(0))
+        std = data.std(0) if data.shape[0] > 1 else th.ones_like(self.std)
+        self.std.copy_(std.clamp_min(self.eps))
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return (x - self.mean) / self.std
+
+    def inverse(self, x: th.Tensor) -> th.Tensor:
+        return x * self.std + self.mean
+
+
+class EnsembleLinear(nn.Module):
+    """E independent linear layers applied as one batched matmul.
+
+    :param ensemble_size: number of members E.
+    :param in_features: input size.
+    :param out_features: output size.
+    """
+
+    def __init__(self, ensemble_size: int, in_features: int, out_features: int) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(th.empty(ensemble_size, in_features, out_features))
+        self.bias = nn.Parameter(th.empty(ensemble_size, 1, out_features))
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        # The same scale as nn.Linear's default (Kaiming-uniform with a = sqrt(5)), member by member.
+        bound = 1.0 / math.sqrt(self.weight.shape[1])
+        nn.init.uniform_(self.weight, -bound, bound)
+        nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        """(E, B, in) -> (E, B, out)."""
+        return th.baddbmm(self.bias, x, self.weight)
+
+
+class GaussianEnsemble(nn.Module):
+    """Ensemble of Gaussian MLPs over the state delta, with normalised inputs and targets.
+
+    Inputs (s, a) are normalised with data statistics; the network predicts the delta in normalised
+    units, so that every state dimension is learned on the same scale. The log-variance is kept inside
+    learnable bounds with PETS' soft clamp (``max - softplus(max - x)``, then ``min + softplus(x - min)``)
+    and :meth:`bound_penalty` pulls the bounds inwards during training.
+
+    :param state_dim: size of the state (= observation, fully observed case, §3.4.5).
+    :param action_dim: size of the action.
+    :param ensemble_size: number of members E.
+    :param hidden_sizes: hidden layer widths (thesis: 400; the original code used 3 hidden layers).
+    :param activation: hidden activation class (thesis: swish, i.e. SiLU).
+    :param init_max_logvar: initial upper log-variance bound, in normalised units.
+    :param init_min_logvar: initial lower log-variance bound, in normalised units.
+    """
+
+    def __init__(
+        self,
+        state_dim: int,
+        action_dim: int,
+        ensemble_size: int = 5,
+        hidden_sizes: Sequence[int] = (200, 200, 200),
+        activation: type[nn.Module] = nn.SiLU,
+        init_max_logvar: float = 0.5,
+        init_min_logvar: float = -10.0,
+    ) -> None:
+        super().__init__()
+        if ensemble_size < 1:
+            raise ValueError(f"ensemble_size must be >= 1, got {ensemble_size}")
+        self.state_dim = state_dim
+        self.action_dim = action_dim
+        self.ensemble_size = ensemble_size
+        self.init_max_logvar = init_max_logvar
+        self.init_min_logvar = init_min_logvar
+        sizes = [state_dim + action_dim, *hidden_sizes]
+        self.hidden = nn.ModuleList(
+            EnsembleLinear(ensemble_size, i, o) for i, o in zip(sizes[:-1], sizes[1:])
+        )
+        self.activation = activation()
+        self.head = EnsembleLinear(ensemble_size, sizes[-1], 2 * state_dim)
+        self.max_logvar = nn.Parameter(th.full((ensemble_size, 1, state_dim), init_max_logvar))
+        self.min_logvar = nn.Parameter(th.full((ensemble_size, 1, state_dim), init_min_logvar))
+        self.input_normalizer = Normalizer(state_dim + action_dim)
+        self.delta_normalizer = Normalizer(state_dim)
+
+    def reset_parameters(self) -> None:
+        """Fresh weights for every member (the thesis' cold start); normalisers are kept."""
+        for layer in [*self.hidden, self.head]:
+            layer.reset_parameters()
+        with th.no_grad():
+            self.max_logvar.fill_(self.init_max_logvar)
+            self.min_logvar.fill_(self.init_min_logvar)
+
+    def fit_normalizers(self, states: th.Tensor, actions: th.Tensor, next_states: th.Tensor) -> None:
+        """Fit the input and target statistics to a data set of transitions."""
+        self.input_normalizer.fit(th.cat([states, actions], -1))
+        self.delta_normalizer.fit(next_states - states)
+
+    def forward(self, states: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Moments of every member's prediction of the normalised delta.
+
+        :param states: (B, S), evaluated by every member (same input for all members, SPEC §2), or
+            (E, B, S), one batch per member (used in training on bootstraps).
+        :param actions: (B, A) or (E, B, A), matching ``states``.
+        :return: mean and log-variance, each (E, B, S), in normalised delta units.
+        """
+        x = self.input_normalizer(th.cat([states, actions], -1))
+        if x.dim() == 2:
+            x = x.expand(self.ensemble_size, *x.shape)
+        for layer in self.hidden:
+            x = self.activation(layer(x))
+        mean, logvar = self.head(x).chunk(2, dim=-1)
+        logvar = self.max_logvar - F.softplus(self.max_logvar - logvar)
+        logvar = self.min_logvar + F.softplus(logvar - self.min_logvar)
+        return mean, logvar
+
+    def next_state_moments(self, states: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Per-member mean and variance of s_{t+1} in raw state units, each (E, B, S)."""
+        mean, logvar = self(states, actions)
+        std = self.delta_normalizer.std
+        return states + self.delta_normalizer.inverse(mean), logvar.exp() * std.square()
+
+    def sample_next_state(
+        self,
+        states: th.Tensor,
+        mean: th.Tensor,
+        logvar: th.Tensor,
+        generator: th.Generator | None = None,
+    ) -> th.Tensor:
+        """Draw s_{t+1} from the ensemble's mixture: a uniformly chosen member, then its Gaussian.
+
+        :param states: (B, S) input states the moments were computed from.
+        :param mean: (E, B, S) normalised delta means from :meth:`forward`.
+        :param logvar: (E, B, S) normalised delta log-variances.
+        :param generator: optional torch generator (default: the global one, seeded by SB3).
+        :return: (B, S) sampled next states in raw units.
+        """
+        n = states.shape[0]
+        member = th.randint(self.ensemble_size, (1, n, 1), device=states.device, generator=generator)
+        member = member.expand(1, n, self.state_dim)
+        mu = mean.gather(0, member)[0]
+        std = (0.5 * logvar.gather(0, member)[0]).exp()
+        noise = th.randn(mu.shape, device=mu.device, dtype=mu.dtype, generator=generator)
+        return states + self.delta_normalizer.inverse(mu + std * noise)
+
+    def bound_penalty(self) -> th.Tensor:
+        """PETS' penalty that keeps the learned log-variance bounds tight."""
+        return self.max_logvar.sum() - self.min_logvar.sum()
+
+    def matmul_flops(self, n_rows: int) -> int:
+        """Multiply-add FLOPs (2 per MAC) of one forward pass of all members on ``n_rows`` inputs."""
+        sizes = [layer.weight.shape[1:] for layer in [*self.hidden, self.head]]
+        return 2 * self.ensemble_size * n_rows * sum(i * o for i, o in sizes)

@@ -1,0 +1,212 @@
+"""Terms of the policy objective: free energy of the expected future and its baselines (SPEC §2).
+
+Each term is a function of the quantities a rollout step produces: the mean reward f(s_tau, a_tau) of the
+unit-variance reward likelihood, and every ensemble member's Gaussian prediction of the next state, all
+members evaluated on the *same* input state. :class:`Objective` composes them, applying each weight once.
+
+Information-gain estimators (the mutual information I(s_tau; theta) of eq. 3.13's third term):
+
+- ``"kl"`` (default): the pairwise-distance estimator of Kolchinsky & Tracey (2017) with D = KL, an upper
+  bound. It is deterministic, exactly 0 when members agree and ln E when they are fully separated, and for
+  small disagreements it matches the true mutual information to second order (for two equal-variance
+  Gaussians at distance d both are d^2/8 per unit variance), where the Bhattacharyya bound is 4x too small.
+  Exploration is driven by exactly those small disagreements, hence the default.
+- ``"bhattacharyya"``: the same estimator with the Bhattacharyya distance, a lower bound.
+- ``"knn"``: the original code's estimate, Kozachenko-Leonenko k-NN entropy of one sample per member minus
+  the members' mean entropy; noisy with 5-25 members and kept for comparison only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch as th
+
+OBJECTIVES = ("feef", "efe", "reward", "variance", "info", "random")
+IG_ESTIMATORS = ("kl", "bhattacharyya", "knn")
+
+
+def _pairwise_info_gain(log_affinity: th.Tensor) -> th.Tensor:
+    """-sum_i w_i ln sum_j w_j exp(-D_ij) with uniform weights w = 1/E; ``log_affinity`` = -D, (E, E, M)."""
+    n_members = log_affinity.shape[0]
+    return (math.log(n_members) - th.logsumexp(log_affinity, dim=1)).mean(0).clamp_min(0.0)
+
+
+def pairwise_kl(mean: th.Tensor, logvar: th.Tensor) -> th.Tensor:
+    """KL(p_i || p_j) between every pair of diagonal Gaussians, (E, M, S) -> (E, E, M)."""
+    mi, mj = mean.unsqueeze(1), mean.unsqueeze(0)
+    li, lj = logvar.unsqueeze(1), logvar.unsqueeze(0)
+    return 0.5 * (lj - li + ((li - lj).exp() + (mi - mj).square() * (-lj).exp()) - 1.0).sum(-1)
+
+
+def pairwise_bhattacharyya(mean: th.Tensor, logvar: th.Tensor) -> th.Tensor:
+    """Bhattacharyya distance between every pair of diagonal Gaussians, (E, M, S) -> (E, E, M)."""
+    mi, mj = mean.unsqueeze(1), mean.unsqueeze(0)
+    li, lj = logvar.unsqueeze(1), logvar.unsqueeze(0)
+    # ln of the average variance, computed from log-variances without overflow.
+    log_avg = th.logaddexp(li, lj) - math.log(2.0)
+    return (0.125 * (mi - mj).square() * (-log_avg).exp() + 0.5 * (log_avg - 0.5 * (li + lj))).sum(-1)
+
+
+def knn_information_gain(
+    mean: th.Tensor, logvar: th.Tensor, k: int = 1, generator: th.Generator | None = None
+) -> th.Tensor:
+    """Original-code estimator: k-NN entropy of one sample per member minus the mean member entropy.
+
+    :param mean: (E, M, S) member means.
+    :param logvar: (E, M, S) member log-variances.
+    :param k: neighbour rank of the Kozachenko-Leonenko estimator (needs E > k).
+    :param generator: optional torch generator for the samples.
+    :return: (M,) estimates; not clamped, so they can be negative, as the original's were.
+    """
+    n_members, _, dim = mean.shape
+    if n_members <= k:
+        raise ValueError(f"the k-NN estimator needs more members than k={k}, got {n_members}")
+    noise = th.randn(mean.shape, dtype=mean.dtype, device=mean.device, generator=generator)
+    samples = (mean + (0.5 * logvar).exp() * noise).transpose(0, 1)  # (M, E, S)
+    dist = th.cdist(samples, samples)
+    kth = dist.topk(k + 1, dim=-1, largest=False).values[..., k].clamp_min(1e-12)  # rank 0 is the sample
+    log_unit_ball = 0.5 * dim * math.log(math.pi) - math.lgamma(0.5 * dim + 1.0)
+    digamma = th.special.digamma(th.tensor([float(n_members), float(k)], dtype=mean.dtype))
+    mixture_entropy = (digamma[0] - digamma[1]).item() + log_unit_ball + dim * kth.log().mean(-1)
+    member_entropy = (0.5 * logvar + 0.5 * math.log(2 * math.pi * math.e)).sum(-1).mean(0)
+    return mixture_entropy - member_entropy
+
+
+def information_gain(
+    mean: th.Tensor, logvar: th.Tensor, estimator: str = "kl", generator: th.Generator | None = None
+) -> th.Tensor:
+    """Parameter information gain IG = H[E_theta q(s|theta)] - E_theta H[q(s|theta)] (eq. 3.13, SPEC §2).
+
+    :param mean: (E, M, S) member means, all members evaluated on the same M input states.
+    :param logvar: (E, M, S) member log-variances.
+    :param estimator: ``"kl"``, ``"bhattacharyya"`` or ``"knn"`` (see the module docstring).
+    :param generator: random generator, used by ``"knn"`` only.
+    :return: (M,) information gain in nats, in [0, ln E] for the pairwise estimators.
+    """
+    if estimator == "kl":
+        return _pairwise_info_gain(-pairwise_kl(mean, logvar))
+    if estimator == "bhattacharyya":
+        return _pairwise_info_gain(-pairwise_bhattacharyya(mean, logvar))
+    if estimator == "knn":
+        return knn_information_gain(mean, logvar, generator=generator)
+    raise ValueError(f"unknown information-gain estimator {estimator!r}; choose one of {IG_ESTIMATORS}")
+
+
+def gaussian_kl_1d(mean_q: th.Tensor, std_q: float, mean_p: float, std_p: float) -> th.Tensor:
+    """KL(N(mean_q, std_q^2) || N(mean_p, std_p^2)) in closed form."""
+    return math.log(std_p / std_q) + (std_q**2 + (mean_q - mean_p).square()) / (2 * std_p**2) - 0.5
+
+
+def feef_extrinsic_kl(
+    reward_mean: th.Tensor, preferred_reward: float, preferred_std: float = 1.0, reward_std: float = 1.0
+) -> th.Tensor:
+    """FEEF extrinsic term KL(q(o_r | s, theta, pi) || p^Phi(o_r)) (eq. 3.18), q = N(f, reward_std^2)."""
+    return gaussian_kl_1d(reward_mean, reward_std, preferred_reward, preferred_std)
+
+
+def efe_log_preference(
+    reward_mean: th.Tensor, preferred_reward: float, preferred_std: float = 1.0, reward_std: float = 1.0
+) -> th.Tensor:
+    """EFE extrinsic value E_{q(o_r)}[ln p^Phi(o_r)] (eq. 3.13) for q = N(f, reward_std^2)."""
+    return -0.5 * math.log(2 * math.pi * preferred_std**2) - (
+        reward_std**2 + (reward_mean - preferred_reward).square()
+    ) / (2 * preferred_std**2)
+
+
+def ensemble_variance(logvar: th.Tensor) -> th.Tensor:
+    """The 'variance' baseline's bonus (thesis §3.5: 'maximize the output variance of the transition model').
+
+    The members' predicted (aleatoric) variance, summed over state dims and averaged over members, in
+    normalised units: (E, M, S) -> (M,).
+    """
+    return logvar.exp().sum(-1).mean(0)
+
+
+@dataclass
+class Objective:
+    """The score -F~_pi of an action sequence, summed over steps: w_info * epistemic + w_extr * extrinsic.
+
+    Per step (eq. 3.18 and the ch. 3.5 baselines):
+
+    ========== ================================= =====================================
+    name       extrinsic value                   epistemic value
+    ========== ================================= =====================================
+    feef       -KL(N(f, 1) || N(r*, sigma*^2))   information gain
+    efe        E[ln N(o_r; r*, sigma*^2)]        information gain
+    reward     f (expected reward)               0
+    variance   f                                 ensemble output variance
+    info       0                                 information gain (reward-free)
+    random     (no planning: uniform actions)
+    ========== ================================= =====================================
+
+    With ``preferred_reward=None`` the extrinsic value of feef and efe is the expected reward: for a dense
+    reward with no known maximum this is the limit the thesis points to (eq. 3.6, SPEC §2).
+
+    :param name: one of ``OBJECTIVES``.
+    :param info_weight: weight of the epistemic value.
+    :param extrinsic_weight: weight of the extrinsic value.
+    :param preferred_reward: mean r* of the preference prior (the task's maximum reward), or None.
+    :param preferred_reward_std: standard deviation sigma* of the preference prior.
+    :param ig_estimator: information-gain estimator, one of ``IG_ESTIMATORS``.
+    """
+
+    name: str = "feef"
+    info_weight: float = 1.0
+    extrinsic_weight: float = 1.0
+    preferred_reward: float | None = None
+    preferred_reward_std: float = 1.0
+    ig_estimator: str = "kl"
+
+    def __post_init__(self) -> None:
+        if self.name not in OBJECTIVES:
+            raise ValueError(f"unknown objective {self.name!r}; choose one of {OBJECTIVES}")
+        if self.ig_estimator not in IG_ESTIMATORS:
+            raise ValueError(f"unknown ig_estimator {self.ig_estimator!r}; choose one of {IG_ESTIMATORS}")
+        if not self.preferred_reward_std > 0:
+            raise ValueError(f"preferred_reward_std must be > 0, got {self.preferred_reward_std}")
+        for name in ("info_weight", "extrinsic_weight"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be finite, got {getattr(self, name)}")
+
+    @property
+    def plans(self) -> bool:
+        """Whether actions are planned (every objective but ``random``)."""
+        return self.name != "random"
+
+    def step_values(
+        self,
+        reward_mean: th.Tensor,
+        mean: th.Tensor,
+        logvar: th.Tensor,
+        generator: th.Generator | None = None,
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """Unweighted extrinsic and epistemic values of one imagined step.
+
+        :param reward_mean: (M,) mean reward f(s_tau, a_tau).
+        :param mean: (E, M, S) member means of the next state, same input state for every member.
+        :param logvar: (E, M, S) member log-variances.
+        :param generator: random generator for the ``knn`` estimator.
+        :return: extrinsic value (M,) and epistemic value (M,).
+        """
+        zeros = th.zeros_like(reward_mean)
+        if self.name == "info":
+            extrinsic = zeros
+        elif self.name in ("feef", "efe") and self.preferred_reward is not None:
+            term = feef_extrinsic_kl if self.name == "feef" else efe_log_preference
+            value = term(reward_mean, self.preferred_reward, self.preferred_reward_std)
+            extrinsic = -value if self.name == "feef" else value
+        else:
+            extrinsic = reward_mean
+        if self.name in ("feef", "efe", "info") and self.info_weight != 0:
+            epistemic = information_gain(mean, logvar, self.ig_estimator, generator)
+        elif self.name == "variance" and self.info_weight != 0:
+            epistemic = ensemble_variance(logvar)
+        else:
+            epistemic = zeros
+        return extrinsic, epistemic
+
+    def combine(self, extrinsic: th.Tensor, epistemic: th.Tensor) -> th.Tensor:
+        """The score, each weight applied exactly once (the original code squared the exploration weight)."""
+        return self.extrinsic_weight * extrinsic + self.info_weight * epistemic

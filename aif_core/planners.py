@@ -1,0 +1,181 @@
+"""Iterative planners over a diagonal Gaussian q(pi) on action sequences in [-1, 1]^{H x A}.
+
+One loop, two refit rules (SPEC §3):
+
+- ``"cem"`` (§3.4.3): refit to the uniform mean and spread of the top-k candidates.
+- ``"mirror"`` (VI-MPC, §6.2.2, eq. 6.18 and 6.21-6.23): weights w_k ∝ exp(R_k / beta) q(a_k)^(-kappa),
+  computed in log space with log-sum-exp so that returns of any size give finite weights; kappa = 0 is
+  MPPI. The refit is the weighted mean and standard deviation.
+
+Candidates are clamped into the action bounds before scoring, so every scored (and every refitted) action
+is feasible and the mean, a convex combination of feasible actions, stays feasible. Planning runs for a
+batch of B start states at once; only the iteration loop is Python.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch as th
+
+UPDATES = ("cem", "mirror")
+
+#: ``score_fn(actions) -> scores``: (B, N, H, A) candidate sequences -> (B, N) scores to maximise.
+ScoreFn = Callable[[th.Tensor], th.Tensor]
+
+
+def gaussian_kl(mean_q: th.Tensor, std_q: th.Tensor, mean_p: th.Tensor, std_p: th.Tensor) -> th.Tensor:
+    """KL(q || p) of diagonal Gaussians over (..., H, A), summed over the last two dims -> (...)."""
+    var_ratio = (std_q / std_p).square()
+    return 0.5 * (var_ratio + ((mean_q - mean_p) / std_p).square() - 1.0 - var_ratio.log()).sum((-2, -1))
+
+
+def shift_plan(mean: th.Tensor, fill: float = 0.0) -> th.Tensor:
+    """Warm start: drop the executed first step of a (B, H, A) plan and append ``fill`` at the end."""
+    return th.cat([mean[:, 1:], th.full_like(mean[:, :1], fill)], dim=1)
+
+
+@dataclass
+class PlanResult:
+    """Outcome of one planning call.
+
+    :param mean: (B, H, A) final mean sequence; ``mean[:, 0]`` is the action to execute.
+    :param std: (B, H, A) final spread.
+    :param n_iterations: iterations actually run (fewer than asked when early stopping triggered).
+    :param kl_init_final: (B,) KL(initial q || final q), the CHI diagnostic of Fig. 6.9.
+    :param best_score: (B,) best candidate score of the last iteration.
+    """
+
+    mean: th.Tensor
+    std: th.Tensor
+    n_iterations: int
+    kl_init_final: th.Tensor
+    best_score: th.Tensor
+
+
+class SequencePlanner:
+    """CEM or mirror-descent refits of a diagonal Gaussian over action sequences.
+
+    :param action_dim: size A of one action.
+    :param horizon: planning horizon H (thesis: 30; original code 12-30 per task).
+    :param n_candidates: candidates N sampled per iteration (thesis: 700).
+    :param n_iterations: iterations I (thesis: 7).
+    :param update: ``"cem"`` or ``"mirror"``.
+    :param top_k: CEM elites M (thesis: 70); unused by ``"mirror"``.
+    :param kappa: mirror descent's entropy weight kappa (eq. 6.22); 0 gives MPPI.
+    :param beta: mirror descent's inverse step size beta (eq. 6.22), > 0.
+    :param momentum: share of the previous mean and std kept at each refit (0 = plain refit).
+    :param init_std: spread of q at the start of a plan without a prior (thesis: N(0, I), so 1).
+    :param min_std: floor of the refitted spread (0 lets q collapse onto one sequence).
+    :param kl_tol: stop iterating once KL(q_i || q_{i-1}) per dimension is below this for every start
+        state (adaptive compute, §6.2.6); None always runs ``n_iterations``.
+    """
+
+    def __init__(
+        self,
+        action_dim: int,
+        horizon: int = 30,
+        n_candidates: int = 700,
+        n_iterations: int = 7,
+        update: str = "cem",
+        top_k: int = 70,
+        kappa: float = 0.0,
+        beta: float = 1.0,
+        momentum: float = 0.0,
+        init_std: float = 1.0,
+        min_std: float = 0.0,
+        kl_tol: float | None = None,
+    ) -> None:
+        if update not in UPDATES:
+            raise ValueError(f"unknown planner update {update!r}; choose one of {UPDATES}")
+        for name, value in (
+            ("horizon", horizon),
+            ("n_candidates", n_candidates),
+            ("n_iterations", n_iterations),
+        ):
+            if value < 1:
+                raise ValueError(f"{name} must be >= 1, got {value}")
+        if update == "cem" and not 1 <= top_k <= n_candidates:
+            raise ValueError(f"top_k must be in [1, n_candidates={n_candidates}], got {top_k}")
+        if not beta > 0:
+            raise ValueError(f"beta must be > 0, got {beta}")
+        if not 0.0 <= momentum < 1.0:
+            raise ValueError(f"momentum must be in [0, 1), got {momentum}")
+        if not init_std > 0 or min_std < 0:
+            raise ValueError(f"need init_std > 0 and min_std >= 0, got {init_std} and {min_std}")
+        self.action_dim = action_dim
+        self.horizon = horizon
+        self.n_candidates = n_candidates
+        self.n_iterations = n_iterations
+        self.update = update
+        self.top_k = top_k
+        self.kappa = kappa
+        self.beta = beta
+        self.momentum = momentum
+        self.init_std = init_std
+        self.min_std = min_std
+        self.kl_tol = kl_tol
+
+    def initial(self, n_batch: int, device: th.device | str = "cpu") -> tuple[th.Tensor, th.Tensor]:
+        """The prior-free q: N(0, init_std^2) per step and action dimension, each (B, H, A)."""
+        mean = th.zeros(n_batch, self.horizon, self.action_dim, device=device)
+        return mean, th.full_like(mean, self.init_std)
+
+    def _weights(self, noise: th.Tensor, std: th.Tensor, scores: th.Tensor) -> th.Tensor:
+        """Normalised refit weights (B, N) over the candidates."""
+        if self.update == "cem":
+            elite = scores.topk(self.top_k, dim=1).indices
+            return th.zeros_like(scores).scatter_(1, elite, 1.0 / self.top_k)
+        # ln q(a_k) of the unclamped draw under the current q: ln N(eps) - sum ln std.
+        log_q = -0.5 * noise.square().sum((-2, -1)) - std.log().sum((-2, -1))[:, None]
+        log_q = log_q - 0.5 * noise[0, 0].numel() * math.log(2 * math.pi)
+        log_w = scores / self.beta - self.kappa * log_q
+        # Non-finite scores (a diverged model) get zero weight rather than NaN weights.
+        log_w = th.where(th.isfinite(log_w), log_w, th.full_like(log_w, -math.inf))
+        all_bad = th.isinf(log_w).all(1, keepdim=True)
+        log_w = th.where(all_bad, th.zeros_like(log_w), log_w)
+        return th.softmax(log_w, dim=1)
+
+    @th.no_grad()
+    def plan(
+        self,
+        score_fn: ScoreFn,
+        init_mean: th.Tensor,
+        init_std: th.Tensor | None = None,
+        generator: th.Generator | None = None,
+    ) -> PlanResult:
+        """Refit q(pi) for B start states.
+
+        :param score_fn: maps (B, N, H, A) candidates to (B, N) scores to maximise.
+        :param init_mean: (B, H, A) initial mean: a shifted warm start, a policy prior or zeros.
+        :param init_std: (B, H, A) initial spread; defaults to ``init_std`` everywhere.
+        :param generator: optional random generator for the candidate draws.
+        :return: :class:`PlanResult`.
+        """
+        mean = init_mean.clamp(-1.0, 1.0)
+        std = th.full_like(mean, self.init_std) if init_std is None else init_std.clamp_min(1e-6)
+        mean0, std0 = mean, std
+        n_batch = mean.shape[0]
+        best = th.full((n_batch,), -math.inf, device=mean.device)
+        iterations = 0
+        while iterations < self.n_iterations:
+            iterations += 1
+            shape = (n_batch, self.n_candidates, self.horizon, self.action_dim)
+            noise = th.randn(shape, device=mean.device, dtype=mean.dtype, generator=generator)
+            samples = (mean[:, None] + std[:, None] * noise).clamp_(-1.0, 1.0)
+            scores = score_fn(samples)
+            best = scores.max(dim=1).values
+            w = self._weights(noise, std, scores)[..., None, None]
+            new_mean = (w * samples).sum(1)
+            new_std = ((w * (samples - new_mean[:, None]).square()).sum(1)).sqrt().clamp_min(self.min_std)
+            new_mean = self.momentum * mean + (1 - self.momentum) * new_mean
+            new_std = (self.momentum * std + (1 - self.momentum) * new_std).clamp_min(1e-6)
+            converged = self.kl_tol is not None and bool(
+                (gaussian_kl(new_mean, new_std, mean, std) / mean[0].numel() < self.kl_tol).all()
+            )
+            mean, std = new_mean, new_std
+            if converged:
+                break
+        return PlanResult(mean, std, iterations, gaussian_kl(mean0, std0, mean, std), best)

@@ -1,0 +1,63 @@
+"""Reward model p(o_r | s, a) = N(f_lambda(s, a), 1) (thesis §3.4.5, SPEC §1).
+
+The model is trained on aligned pairs (s_t, a_t) -> r_t and queried with the same pairing in imagined
+rollouts. A user-supplied function with the same call signature can replace it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import torch as th
+from torch import nn
+
+from aif_core.ensemble import Normalizer
+
+#: ``reward_fn(state, action, next_state) -> reward`` on (..., S), (..., A), (..., S) -> (...).
+RewardFn = Callable[[th.Tensor, th.Tensor, th.Tensor], th.Tensor]
+
+
+class RewardModel(nn.Module):
+    """MLP mean of a unit-variance Gaussian reward likelihood.
+
+    :param state_dim: size of the state.
+    :param action_dim: size of the action.
+    :param hidden_sizes: hidden widths (thesis: two layers of 400).
+    :param activation: hidden activation class (thesis: ReLU).
+    """
+
+    def __init__(
+        self,
+        state_dim: int,
+        action_dim: int,
+        hidden_sizes: Sequence[int] = (400, 400),
+        activation: type[nn.Module] = nn.ReLU,
+    ) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        sizes = [state_dim + action_dim, *hidden_sizes]
+        for i, o in zip(sizes[:-1], sizes[1:]):
+            layers += [nn.Linear(i, o), activation()]
+        layers.append(nn.Linear(sizes[-1], 1))
+        self.net = nn.Sequential(*layers)
+        self.input_normalizer = Normalizer(state_dim + action_dim)
+
+    def reset_parameters(self) -> None:
+        """Fresh weights (cold start); the normaliser is kept."""
+        for module in self.net:
+            if isinstance(module, nn.Linear):
+                module.reset_parameters()
+
+    def forward(
+        self, states: th.Tensor, actions: th.Tensor, next_states: th.Tensor | None = None
+    ) -> th.Tensor:
+        """Mean reward f(s_t, a_t) of shape (...,).
+
+        ``next_states`` is accepted for the ``RewardFn`` signature and ignored: the model is fitted on
+        (s_t, a_t) -> r_t.
+        """
+        return self.net(self.input_normalizer(th.cat([states, actions], -1))).squeeze(-1)
+
+    def matmul_flops(self, n_rows: int) -> int:
+        """Multiply-add FLOPs of one forward pass on ``n_rows`` inputs."""
+        return 2 * n_rows * sum(m.in_features * m.out_features for m in self.net if isinstance(m, nn.Linear))
