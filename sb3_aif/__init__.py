@@ -1,0 +1,11 @@
+"""Active inference and control as hybrid inference for Stable-Baselines3.
+
+Importing the package registers its tasks with gymnasium (ids in the README).
+"""
+
+from sb3_aif.aif import AIF
+from sb3_aif.envs import register_envs
+
+register_envs()
+
+__all__ = ["AIF", "register_envs"]

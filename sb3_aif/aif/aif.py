@@ -1,0 +1,328 @@
+"""AIF: the deep active-inference agent of thesis ch. 3 as a Stable-Baselines3 off-policy algorithm."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
+
+from aif_core import Objective, RewardFn, check_finite, fit_ensemble, fit_reward
+from sb3_aif.aif.policies import AIFPolicy, MlpPolicy
+
+SelfAIF = TypeVar("SelfAIF", bound="AIF")
+
+#: Constructor arguments that configure the policy; given through ``policy_kwargs`` they would be overwritten.
+_POLICY_ARGUMENTS = (
+    "ensemble_size",
+    "objective",
+    "horizon",
+    "n_candidates",
+    "top_k",
+    "n_iterations",
+    "n_particles",
+    "momentum",
+    "reward_fn",
+)
+
+
+def check_spaces(observation_space: spaces.Space, action_space: spaces.Space, algorithm: str) -> None:
+    """Raise ``ValueError`` for spaces a model-based planner over state vectors cannot handle."""
+    if not isinstance(action_space, spaces.Box):
+        raise ValueError(
+            f"{algorithm} plans continuous actions and needs a Box action space, got {action_space}; "
+            "discrete tasks are not supported"
+        )
+    if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
+        raise ValueError(
+            f"{algorithm} needs a bounded action space (finite low and high) to scale actions into [-1, 1], "
+            f"got {action_space}; wrap the env with gymnasium.wrappers.ClipAction or RescaleAction"
+        )
+    if len(action_space.shape) != 1:
+        raise ValueError(f"{algorithm} needs a 1-D action Box, got shape {action_space.shape}")
+    if isinstance(observation_space, spaces.Dict):
+        raise ValueError(
+            f"{algorithm} models state vectors, got a Dict observation space {observation_space}; "
+            "wrap the env with gymnasium.wrappers.FlattenObservation"
+        )
+    if not isinstance(observation_space, spaces.Box) or is_image_space(
+        observation_space, check_channels=False
+    ):
+        raise ValueError(
+            f"{algorithm} models low-dimensional state vectors, got {observation_space}; image or non-Box "
+            "observations need a wrapper that turns them into a flat float vector"
+        )
+    if len(observation_space.shape) != 1:
+        raise ValueError(
+            f"{algorithm} needs 1-D observations, got shape {observation_space.shape}; "
+            "wrap the env with gymnasium.wrappers.FlattenObservation"
+        )
+
+
+class AIF(OffPolicyAlgorithm):
+    """Active inference: a probabilistic ensemble and CEM over expected free energy (Tschantz 2022, ch. 3).
+
+    Each step plans an action sequence that maximises -F~_pi = sum_tau [info_weight * IG_tau -
+    extrinsic_weight * KL_tau] (eq. 3.18) through the learned models and executes its first action.
+    Learning (§3.4.6): random actions for ``learning_starts`` steps (default: the first episode), then after
+    every ``train_freq`` the ensemble and the reward model are fitted on the whole replay buffer for
+    ``n_epochs``; actions are planned once the models have been fitted.
+
+    ``AIF("MlpPolicy", env)``, the shorthand ``AIF(env)`` and env ids (``AIF("Pendulum-v1")``) all work.
+
+    :param policy: "MlpPolicy" or a policy class; an env or env id here is the shorthand ``AIF(env)``.
+    :param env: the environment (Box actions with finite bounds, flat Box observations), or its id.
+    :param objective: "feef" (eq. 3.18, default), "efe" (eq. 3.13), "reward", "variance", "info"
+        (reward-free exploration) or "random" (ch. 3.5 baselines); see :class:`aif_core.Objective`.
+    :param info_weight: weight of the information gain (or, for "variance", of the output variance).
+    :param extrinsic_weight: weight of the extrinsic term.
+    :param preferred_reward: mean of the preference prior p^Phi(o_r), the task's maximum reward (§3.4.5
+        "Global prior"); None scores the expected reward instead (SPEC §2, dense rewards).
+    :param preferred_reward_std: standard deviation of the preference prior (thesis: 1).
+    :param ig_estimator: "kl" (default), "bhattacharyya" or "knn" (the original code's); see
+        :mod:`aif_core.objectives`.
+    :param ensemble_size: members of the transition ensemble (thesis: 5 samples of q(theta); original
+        code 10-25 per task).
+    :param horizon: planning horizon H (thesis: 30).
+    :param n_candidates: CEM candidates N (thesis: 700).
+    :param top_k: CEM elites M (thesis: 70).
+    :param n_iterations: CEM iterations I (thesis: 7).
+    :param n_particles: particles per candidate; each is scored by every member on the same state.
+    :param momentum: CEM momentum in [0, 1).
+    :param n_epochs: model training epochs per fit (thesis: 100).
+    :param learning_rate: Adam learning rate of the model fits (thesis: 1e-3), or a schedule.
+    :param batch_size: minibatch size of the model fits.
+    :param holdout_ratio: share of the data held out to keep each member's best epoch; 0 (thesis) trains
+        for exactly ``n_epochs``.
+    :param cold_start: re-initialise the models before every fit (thesis §3.4.6 "cold start").
+    :param buffer_size: replay buffer size.
+    :param learning_starts: steps of random actions before the first fit; None: the first episode.
+    :param train_freq: how often the models are fitted: ``(1, "episode")`` (thesis), an int of steps or a
+        ``(n, "step" | "episode")`` tuple. With several envs SB3 only collects by steps: an episode
+        frequency is then converted to ``n * episode length`` steps, read from the env's spec.
+    :param reward_fn: a known reward ``fn(s, a, s_next) -> r`` on torch tensors in place of the learned
+        reward model (SPEC §1), or None.
+    :param action_noise: optional SB3 action noise added to planned actions while learning.
+    :param stats_window_size: episodes averaged in the rollout logs.
+    :param tensorboard_log: tensorboard log folder, or None.
+    :param policy_kwargs: policy arguments: ``net_arch`` (ensemble hidden sizes, default [200, 200, 200]),
+        ``reward_net_arch`` (default [200, 200]), ``activation_fn``.
+    :param verbose: 0 silent, 1 info, 2 debug.
+    :param seed: seed of Python, NumPy and torch (planning draws from torch's generator).
+    :param device: torch device, "auto" picks CUDA where available.
+    :param _init_setup_model: build the networks at construction (SB3 convention).
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy: AIFPolicy
+
+    def __init__(
+        self,
+        policy: str | type[AIFPolicy] | GymEnv = "MlpPolicy",
+        env: GymEnv | str | None = None,
+        objective: str = "feef",
+        info_weight: float = 1.0,
+        extrinsic_weight: float = 1.0,
+        preferred_reward: float | None = None,
+        preferred_reward_std: float = 1.0,
+        ig_estimator: str = "kl",
+        ensemble_size: int = 5,
+        horizon: int = 30,
+        n_candidates: int = 700,
+        top_k: int = 70,
+        n_iterations: int = 7,
+        n_particles: int = 1,
+        momentum: float = 0.0,
+        n_epochs: int = 100,
+        learning_rate: float | Schedule = 1e-3,
+        batch_size: int = 256,
+        holdout_ratio: float = 0.0,
+        cold_start: bool = True,
+        buffer_size: int = 1_000_000,
+        learning_starts: int | None = None,
+        train_freq: int | tuple[int, str] = (1, "episode"),
+        reward_fn: RewardFn | None = None,
+        action_noise: ActionNoise | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        if (
+            env is None
+            and not isinstance(policy, type)
+            and not (isinstance(policy, str) and policy in self.policy_aliases)
+        ):
+            policy, env = "MlpPolicy", policy
+        if env is None and _init_setup_model:
+            raise ValueError(f"{type(self).__name__} needs an environment: ('MlpPolicy', env) or (env)")
+        if env is not None:
+            # Checked before SB3 wraps the env, whose own errors for these spaces point elsewhere.
+            env = maybe_make_env(env, verbose)
+            check_spaces(env.observation_space, env.action_space, type(self).__name__)
+        clash = sorted(set(policy_kwargs or {}) & set(_POLICY_ARGUMENTS))
+        if clash:
+            raise ValueError(f"pass {clash} as AIF arguments, not in policy_kwargs")
+        self.objective_config = Objective(
+            objective, info_weight, extrinsic_weight, preferred_reward, preferred_reward_std, ig_estimator
+        )
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=0 if learning_starts is None else learning_starts,
+            batch_size=batch_size,
+            train_freq=train_freq,
+            gradient_steps=1,
+            action_noise=action_noise,
+            replay_buffer_class=ReplayBuffer,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            support_multi_env=True,
+            seed=seed,
+            sde_support=False,
+        )
+        self.ensemble_size = ensemble_size
+        self.horizon = horizon
+        self.n_candidates = n_candidates
+        self.top_k = top_k
+        self.n_iterations = n_iterations
+        self.n_particles = n_particles
+        self.momentum = momentum
+        self.n_epochs = n_epochs
+        self.holdout_ratio = holdout_ratio
+        self.cold_start = cold_start
+        self.reward_fn = reward_fn
+        #: Number of model fits so far; actions are random until the first.
+        self.n_model_fits = 0
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        self.policy_kwargs.update(
+            ensemble_size=self.ensemble_size,
+            objective=self.objective_config,
+            horizon=self.horizon,
+            n_candidates=self.n_candidates,
+            top_k=self.top_k,
+            n_iterations=self.n_iterations,
+            n_particles=self.n_particles,
+            momentum=self.momentum,
+            reward_fn=self.reward_fn,
+        )
+        super()._setup_model()
+        if self.n_envs > 1 and self.train_freq.unit.value == "episode":
+            self.train_freq = (self.train_freq.frequency * self._episode_steps(), "step")
+            self._convert_train_freq()
+
+    def _episode_steps(self) -> int:
+        """Decisions per episode, from the env's spec, for turning an episode train_freq into steps."""
+        spec = self.env.get_attr("spec", [0])[0] if self.env is not None else None
+        steps = getattr(spec, "max_episode_steps", None)
+        if not steps:
+            raise ValueError(
+                "with n_envs > 1 SB3 collects by steps, and the episode length could not be read from the "
+                "env's spec: pass train_freq=(n, 'step')"
+            )
+        return int(steps)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "reward_fn"]
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        # Random actions until the models have been fitted once (and learning_starts has passed).
+        if self.n_model_fits == 0 or not self.objective_config.plans:
+            learning_starts = self.num_timesteps + 1
+        action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
+        if self.num_timesteps >= learning_starts and self.policy.last_plan:
+            for key, value in self.policy.last_plan.items():
+                self.logger.record_mean(f"plan/{key}", value)
+            self.policy.last_plan = {}
+        return action, buffer_action
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray,
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        for name, value in (("observation", new_obs), ("reward", reward)):
+            bad = ~np.isfinite(np.asarray(value, dtype=np.float64)).reshape(len(dones), -1).all(-1)
+            if bad.any():
+                envs = np.flatnonzero(bad).tolist()
+                raise ValueError(f"non-finite {name} from env index {envs} at step {self.num_timesteps}")
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        if dones.any():
+            self.policy.reset_plans(th.as_tensor(dones, dtype=th.bool))
+
+    def _transitions(self) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+        """All stored (s_t, a_t, s_{t+1}, r_t), aligned row by row, as tensors on the model's device."""
+        buffer = self.replay_buffer
+        n = buffer.buffer_size if buffer.full else buffer.pos
+        obs_dim, act_dim = self.observation_space.shape[0], self.action_space.shape[0]
+
+        def rows(array: np.ndarray, dim: int) -> th.Tensor:
+            return th.as_tensor(array[:n].reshape(-1, dim), dtype=th.float32, device=self.device)
+
+        return (
+            rows(buffer.observations, obs_dim),
+            rows(buffer.actions, act_dim),
+            rows(buffer.next_observations, obs_dim),
+            rows(buffer.rewards, 1).squeeze(-1),
+        )
+
+    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        """Fit the ensemble and the reward model on the whole replay buffer (``gradient_steps`` is unused:
+        one call is one fit of ``n_epochs``)."""
+        if not self.objective_config.plans:
+            return
+        states, actions, next_states, rewards = self._transitions()
+        check_finite("replay buffer", states, actions, next_states, rewards)
+        self.policy.set_training_mode(True)
+        lr = self.lr_schedule(self._current_progress_remaining)
+        fit = dict(n_epochs=self.n_epochs, batch_size=batch_size, learning_rate=lr)
+        fit.update(holdout_ratio=self.holdout_ratio, cold_start=self.cold_start)
+        dynamics = fit_ensemble(self.policy.ensemble, states, actions, next_states, **fit)
+        self.logger.record("train/model_nll", dynamics.train_loss)
+        if dynamics.holdout_loss is not None:
+            self.logger.record("train/model_holdout_nll", dynamics.holdout_loss)
+        if self.policy.reward_model is not None:
+            reward = fit_reward(self.policy.reward_model, states, actions, rewards, **fit)
+            self.logger.record("train/reward_loss", reward.train_loss)
+        self.policy.set_training_mode(False)
+        self.n_model_fits += 1
+        self.logger.record("train/n_model_fits", self.n_model_fits)
+        self.logger.record("train/n_transitions", states.shape[0])
+
+    def learn(
+        self: SelfAIF,
+        total_timesteps: int,
+        callback: Any = None,
+        log_interval: int = 1,
+        tb_log_name: str = "AIF",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfAIF:
+        return super().learn(
+            total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar
+        )

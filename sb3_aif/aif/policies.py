@@ -1,0 +1,177 @@
+"""Policy of the active-inference agent: it holds the learned models and plans every action.
+
+Data flow of one step (SPEC §2-3): observation -> planner samples action sequences -> particles propagate
+through the ensemble -> the objective scores each sequence -> the planner refits -> first mean action.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+from aif_core import (
+    GaussianEnsemble,
+    Objective,
+    RewardFn,
+    RewardModel,
+    SequencePlanner,
+    score_sequences,
+    shift_plan,
+)
+from aif_core.rollout import SequenceScores
+
+#: Seed of the generator behind ``predict(..., deterministic=True)``: the same observation and weights
+#: always give the same action, also after save/load.
+DETERMINISTIC_SEED = 0
+
+
+class AIFPolicy(BasePolicy):
+    """Planning policy over a probabilistic ensemble and a reward model (thesis ch. 3, Algorithm 1).
+
+    ``predict(obs, deterministic=False)`` (used while learning) warm-starts each plan from the previous
+    one shifted by a step and draws candidates from torch's global generator, which SB3 seeds.
+    ``predict(obs, deterministic=True)`` plans from scratch with a fixed-seed generator, so the action is a
+    function of the observation and the weights alone.
+
+    :param observation_space: 1-D Box of states.
+    :param action_space: bounded Box; the planner works in SB3's scaled space [-1, 1]^A.
+    :param lr_schedule: SB3's learning-rate schedule (the models are fitted by ``aif_core.training``).
+    :param net_arch: hidden sizes of every ensemble member (thesis: 400; default three of 200).
+    :param reward_net_arch: hidden sizes of the reward model (thesis: two of 400).
+    :param activation_fn: ensemble activation (thesis: swish/SiLU); the reward model uses ReLU.
+    :param ensemble_size: members E of the ensemble (particles of q(theta)).
+    :param objective: the scoring :class:`aif_core.Objective`.
+    :param horizon: planning horizon H.
+    :param n_candidates: CEM candidates N per iteration.
+    :param top_k: CEM elites M.
+    :param n_iterations: CEM iterations I.
+    :param n_particles: particles P per candidate.
+    :param momentum: CEM momentum (share of the previous mean and std kept).
+    :param reward_fn: known reward ``fn(s, a, s_next)`` in place of the learned reward model, or None.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | None = None,
+        reward_net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.SiLU,
+        ensemble_size: int = 5,
+        objective: Objective | None = None,
+        horizon: int = 30,
+        n_candidates: int = 700,
+        top_k: int = 70,
+        n_iterations: int = 7,
+        n_particles: int = 1,
+        momentum: float = 0.0,
+        reward_fn: RewardFn | None = None,
+    ) -> None:
+        super().__init__(observation_space, action_space, squash_output=True)
+        self.net_arch = [200, 200, 200] if net_arch is None else list(net_arch)
+        self.reward_net_arch = [200, 200] if reward_net_arch is None else list(reward_net_arch)
+        self.activation_fn = activation_fn
+        self.ensemble_size = ensemble_size
+        self.objective = Objective() if objective is None else objective
+        self.n_particles = n_particles
+        self.momentum = momentum
+        self.reward_fn = reward_fn
+        state_dim, action_dim = observation_space.shape[0], action_space.shape[0]
+        self.ensemble = GaussianEnsemble(state_dim, action_dim, ensemble_size, self.net_arch, activation_fn)
+        self.reward_model = (
+            None if reward_fn is not None else RewardModel(state_dim, action_dim, self.reward_net_arch)
+        )
+        self.planner = SequencePlanner(
+            action_dim, horizon, n_candidates, n_iterations, "cem", top_k, momentum=momentum
+        )
+        if n_particles < 1:
+            raise ValueError(f"n_particles must be >= 1, got {n_particles}")
+        self._warm_start: th.Tensor | None = None
+        #: Statistics of the last plan (time, best candidate's extrinsic and epistemic values), for logging.
+        self.last_plan: dict[str, float] = {}
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        planner = self.planner
+        data.update(
+            net_arch=self.net_arch,
+            reward_net_arch=self.reward_net_arch,
+            activation_fn=self.activation_fn,
+            ensemble_size=self.ensemble_size,
+            objective=self.objective,
+            horizon=planner.horizon,
+            n_candidates=planner.n_candidates,
+            top_k=planner.top_k,
+            n_iterations=planner.n_iterations,
+            n_particles=self.n_particles,
+            momentum=self.momentum,
+            reward_fn=self.reward_fn,
+        )
+        return data
+
+    @property
+    def reward(self) -> RewardFn:
+        """The reward function used in imagination: the user's, or the learned model's mean."""
+        return self.reward_fn if self.reward_fn is not None else self.reward_model
+
+    def score_sequences(
+        self, states: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None
+    ) -> SequenceScores:
+        """Score (B, N, H, A) scaled action sequences from (B, S) states with this policy's models."""
+        return score_sequences(
+            self.ensemble, self.reward, self.objective, states, actions, self.n_particles, generator
+        )
+
+    def reset_plans(self, mask: th.Tensor | None = None) -> None:
+        """Forget the warm start of the environments in ``mask`` (all when None), e.g. at episode ends."""
+        if self._warm_start is None or mask is None:
+            self._warm_start = None
+        else:
+            self._warm_start[mask.to(self._warm_start.device)] = 0.0
+
+    @th.no_grad()
+    def plan(self, states: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        """First action, in [-1, 1]^A, of the plan for each of the (B, S) states."""
+        n_batch = states.shape[0]
+        if not self.objective.plans:
+            return th.rand(n_batch, self.planner.action_dim, device=states.device) * 2 - 1
+        start = time.perf_counter()
+        generator = None
+        init_mean, _ = self.planner.initial(n_batch, states.device)
+        if deterministic:
+            generator = th.Generator(device=states.device).manual_seed(DETERMINISTIC_SEED)
+        elif self._warm_start is not None and self._warm_start.shape[0] == n_batch:
+            init_mean = self._warm_start
+        last: list[SequenceScores] = []
+
+        def score(actions: th.Tensor) -> th.Tensor:
+            last[:] = [self.score_sequences(states, actions, generator)]
+            return last[0].score
+
+        result = self.planner.plan(score, init_mean, generator=generator)
+        if not deterministic:
+            self._warm_start = shift_plan(result.mean)
+        best = last[0].score.argmax(1, keepdim=True)
+        self.last_plan = {
+            "time_ms": 1e3 * (time.perf_counter() - start),
+            "extrinsic": last[0].extrinsic.gather(1, best).mean().item(),
+            "epistemic": last[0].epistemic.gather(1, best).mean().item(),
+            "best_score": result.best_score.mean().item(),
+        }
+        return result.mean[:, 0]
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        return self._predict(obs, deterministic)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        return self.plan(observation.float(), deterministic)
+
+
+MlpPolicy = AIFPolicy
