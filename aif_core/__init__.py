@@ -17,7 +17,16 @@ from aif_core.objectives import (
 from aif_core.planners import UPDATES, PlanResult, SequencePlanner, gaussian_kl, shift_plan
 from aif_core.reward import RewardFn, RewardModel
 from aif_core.rollout import SequenceScores, imagine_step, score_sequences
-from aif_core.training import FitResult, check_finite, fit_ensemble, fit_reward
+from aif_core.training import (
+    FitResult,
+    bootstrap_indices,
+    check_finite,
+    ensemble_loss,
+    fit_ensemble,
+    fit_reward,
+    gaussian_nll,
+    reward_loss,
+)
 
 __all__ = [
     "IG_ESTIMATORS",
@@ -33,16 +42,20 @@ __all__ = [
     "RewardModel",
     "SequencePlanner",
     "SequenceScores",
+    "bootstrap_indices",
     "check_finite",
     "efe_log_preference",
+    "ensemble_loss",
     "ensemble_variance",
     "feef_extrinsic_kl",
     "fit_ensemble",
     "fit_reward",
     "gaussian_kl",
+    "gaussian_nll",
     "imagine_step",
     "information_gain",
     "knn_information_gain",
+    "reward_loss",
     "score_sequences",
     "shift_plan",
 ]

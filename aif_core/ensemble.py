@@ -126,6 +126,10 @@ class GaussianEnsemble(nn.Module):
         self.input_normalizer.fit(th.cat([states, actions], -1))
         self.delta_normalizer.fit(next_states - states)
 
+    def delta_targets(self, states: th.Tensor, next_states: th.Tensor) -> th.Tensor:
+        """Training targets: the state delta s_{t+1} - s_t in normalised units, shaped as ``states``."""
+        return self.delta_normalizer(next_states - states)
+
     def forward(self, states: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Moments of every member's prediction of the normalised delta.
 

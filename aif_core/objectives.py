@@ -7,11 +7,14 @@ members evaluated on the *same* input state. :class:`Objective` composes them, a
 Information-gain estimators (the mutual information I(s_tau; theta) of eq. 3.13's third term):
 
 - ``"kl"`` (default): the pairwise-distance estimator of Kolchinsky & Tracey (2017) with D = KL, an upper
-  bound. It is deterministic, exactly 0 when members agree and ln E when they are fully separated, and for
-  small disagreements it matches the true mutual information to second order (for two equal-variance
-  Gaussians at distance d both are d^2/8 per unit variance), where the Bhattacharyya bound is 4x too small.
-  Exploration is driven by exactly those small disagreements, hence the default.
-- ``"bhattacharyya"``: the same estimator with the Bhattacharyya distance, a lower bound.
+  bound on the mutual information. Deterministic, exactly 0 when members agree and ln E when they are
+  fully separated; for small disagreements it is about twice the true value (two unit-variance members at
+  distance d: d^2/4 against d^2/8). Chosen as the default because it is a guaranteed bound with the right
+  limits, so its scale against the extrinsic term is predictable.
+- ``"bhattacharyya"``: the same estimator with the Bhattacharyya distance, a lower bound (d^2/16 above).
+- ``"renyi"``: the Jensen-Renyi divergence of order 2 used by MAX (Shyam et al. 2019), closed form for
+  Gaussian mixtures; not a bound (clamped at 0), but exact to second order for equal-variance members
+  (d^2/8 above).
 - ``"knn"``: the original code's estimate, Kozachenko-Leonenko k-NN entropy of one sample per member minus
   the members' mean entropy; noisy with 5-25 members and kept for comparison only.
 """
@@ -24,7 +27,7 @@ from dataclasses import dataclass
 import torch as th
 
 OBJECTIVES = ("feef", "efe", "reward", "variance", "info", "random")
-IG_ESTIMATORS = ("kl", "bhattacharyya", "knn")
+IG_ESTIMATORS = ("kl", "bhattacharyya", "renyi", "knn")
 
 
 def _pairwise_info_gain(log_affinity: th.Tensor) -> th.Tensor:
@@ -47,6 +50,21 @@ def pairwise_bhattacharyya(mean: th.Tensor, logvar: th.Tensor) -> th.Tensor:
     # ln of the average variance, computed from log-variances without overflow.
     log_avg = th.logaddexp(li, lj) - math.log(2.0)
     return (0.125 * (mi - mj).square() * (-log_avg).exp() + 0.5 * (log_avg - 0.5 * (li + lj))).sum(-1)
+
+
+def jensen_renyi_divergence(mean: th.Tensor, logvar: th.Tensor) -> th.Tensor:
+    """Order-2 Jensen-Renyi divergence H_2[mix] - mean_i H_2[p_i] of diagonal Gaussians, (E, M, S) -> (M,).
+
+    With z_ij = N(mu_i; mu_j, Sigma_i + Sigma_j), H_2[mixture] = -ln mean_ij z_ij and H_2[p_i] = -ln z_ii.
+    """
+    n_members = mean.shape[0]
+    mi, mj = mean.unsqueeze(1), mean.unsqueeze(0)
+    var_sum = logvar.unsqueeze(1).exp() + logvar.unsqueeze(0).exp()
+    log_z = -0.5 * (th.log(2 * math.pi * var_sum) + (mi - mj).square() / var_sum).sum(-1)  # (E, E, M)
+    log_z_self = -0.5 * (math.log(4 * math.pi) + logvar).sum(-1)  # (E, M), z_ii in closed form
+    mixture = 2 * math.log(n_members) - th.logsumexp(log_z.flatten(0, 1), dim=0)
+    # Order-2 Renyi entropy is not concave, so unequal variances can push the divergence slightly below 0.
+    return (mixture + log_z_self.mean(0)).clamp_min(0.0)
 
 
 def knn_information_gain(
@@ -81,14 +99,16 @@ def information_gain(
 
     :param mean: (E, M, S) member means, all members evaluated on the same M input states.
     :param logvar: (E, M, S) member log-variances.
-    :param estimator: ``"kl"``, ``"bhattacharyya"`` or ``"knn"`` (see the module docstring).
+    :param estimator: one of ``IG_ESTIMATORS`` (see the module docstring).
     :param generator: random generator, used by ``"knn"`` only.
-    :return: (M,) information gain in nats, in [0, ln E] for the pairwise estimators.
+    :return: (M,) information gain in nats, in [0, ln E] for the pairwise estimators and ``"renyi"``.
     """
     if estimator == "kl":
         return _pairwise_info_gain(-pairwise_kl(mean, logvar))
     if estimator == "bhattacharyya":
         return _pairwise_info_gain(-pairwise_bhattacharyya(mean, logvar))
+    if estimator == "renyi":
+        return jensen_renyi_divergence(mean, logvar)
     if estimator == "knn":
         return knn_information_gain(mean, logvar, generator=generator)
     raise ValueError(f"unknown information-gain estimator {estimator!r}; choose one of {IG_ESTIMATORS}")

@@ -48,6 +48,10 @@ class RewardModel(nn.Module):
             if isinstance(module, nn.Linear):
                 module.reset_parameters()
 
+    def fit_normalizers(self, states: th.Tensor, actions: th.Tensor) -> None:
+        """Fit the input statistics to a data set of (s_t, a_t) pairs."""
+        self.input_normalizer.fit(th.cat([states, actions], -1))
+
     def forward(
         self, states: th.Tensor, actions: th.Tensor, next_states: th.Tensor | None = None
     ) -> th.Tensor:

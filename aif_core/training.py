@@ -61,6 +61,41 @@ def gaussian_nll(mean: th.Tensor, logvar: th.Tensor, target: th.Tensor) -> th.Te
     return 0.5 * ((target - mean).square() * (-logvar).exp() + logvar).mean((-2, -1))
 
 
+def bootstrap_indices(index: th.Tensor, n_members: int, generator: th.Generator | None = None) -> th.Tensor:
+    """Each member's bootstrap of the rows ``index`` (N,): resampled with replacement -> (E, N).
+
+    Every member trains on its own resample, so the members are particles of p(theta | D) (§3.4.5).
+    """
+    draw = th.randint(len(index), (n_members, len(index)), device=index.device, generator=generator)
+    return index[draw]
+
+
+def ensemble_loss(
+    model: GaussianEnsemble,
+    states: th.Tensor,
+    actions: th.Tensor,
+    targets: th.Tensor,
+    bound_weight: float = LOGVAR_BOUND_WEIGHT,
+) -> tuple[th.Tensor, th.Tensor]:
+    """Training loss of one minibatch: the members' summed Gaussian NLL plus the log-variance bound penalty.
+
+    :param model: the ensemble.
+    :param states: (E, B, S) one batch per member (e.g. rows of :func:`bootstrap_indices`), or (B, S).
+    :param actions: (E, B, A) or (B, A), matching ``states``, scaled to [-1, 1].
+    :param targets: normalised deltas (see :meth:`GaussianEnsemble.delta_targets`), shaped as ``states``.
+    :param bound_weight: weight of PETS' log-variance bound penalty.
+    :return: the scalar loss and the per-member NLL (E,).
+    """
+    mean, logvar = model(states, actions)
+    member_loss = gaussian_nll(mean, logvar, targets)
+    return member_loss.sum() + bound_weight * model.bound_penalty(), member_loss
+
+
+def reward_loss(model: RewardModel, states: th.Tensor, actions: th.Tensor, rewards: th.Tensor) -> th.Tensor:
+    """Squared error of the reward model on aligned (s_t, a_t) -> r_t, the NLL of N(f, 1) up to a constant."""
+    return 0.5 * (model(states, actions) - rewards).square().mean()
+
+
 def fit_ensemble(
     model: GaussianEnsemble,
     states: th.Tensor,
@@ -92,10 +127,10 @@ def fit_ensemble(
         model.reset_parameters()
     train_idx, hold_idx = split_holdout(states.shape[0], holdout_ratio, states.device)
     model.fit_normalizers(states[train_idx], actions[train_idx], next_states[train_idx])
-    targets = model.delta_normalizer(next_states - states)
+    targets = model.delta_targets(states, next_states)
     n_members = model.ensemble_size
     # One bootstrap of the training rows per member: its own particle of p(theta | D).
-    boot = train_idx[th.randint(len(train_idx), (n_members, len(train_idx)), device=states.device)]
+    boot = bootstrap_indices(train_idx, n_members)
     optimizer = th.optim.Adam(model.parameters(), lr=learning_rate, weight_decay=weight_decay)
     best_loss = th.full((n_members,), float("inf"), device=states.device)
     best_state = {k: v.detach().clone() for k, v in model.named_parameters()}
@@ -103,9 +138,7 @@ def fit_ensemble(
     for _ in range(n_epochs):
         losses = []
         for batch in _minibatches(boot, batch_size):
-            mean, logvar = model(states[batch], actions[batch])
-            member_loss = gaussian_nll(mean, logvar, targets[batch])
-            loss = member_loss.sum() + LOGVAR_BOUND_WEIGHT * model.bound_penalty()
+            loss, member_loss = ensemble_loss(model, states[batch], actions[batch], targets[batch])
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
@@ -147,14 +180,14 @@ def fit_reward(
     if cold_start:
         model.reset_parameters()
     train_idx, hold_idx = split_holdout(states.shape[0], holdout_ratio, states.device)
-    model.input_normalizer.fit(th.cat([states[train_idx], actions[train_idx]], -1))
+    model.fit_normalizers(states[train_idx], actions[train_idx])
     optimizer = th.optim.Adam(model.parameters(), lr=learning_rate, weight_decay=weight_decay)
     best_loss, best_state = float("inf"), None
     train_loss = float("nan")
     for _ in range(n_epochs):
         losses = []
         for batch in _minibatches(train_idx, batch_size):
-            loss = 0.5 * (model(states[batch], actions[batch]) - rewards[batch]).square().mean()
+            loss = reward_loss(model, states[batch], actions[batch], rewards[batch])
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
@@ -162,7 +195,7 @@ def fit_reward(
         train_loss = th.stack(losses).mean().item()
         if len(hold_idx) > 0:
             with th.no_grad():
-                hold = 0.5 * (model(states[hold_idx], actions[hold_idx]) - rewards[hold_idx]).square().mean()
+                hold = reward_loss(model, states[hold_idx], actions[hold_idx], rewards[hold_idx])
             if hold.item() < best_loss:
                 best_loss = hold.item()
                 best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
