@@ -188,7 +188,7 @@ class AIF(OffPolicyAlgorithm):
             gradient_steps=1,
             action_noise=action_noise,
             replay_buffer_class=ReplayBuffer,
-            policy_kwargs=policy_kwargs,
+            policy_kwargs=dict(policy_kwargs or {}),  # a copy: _setup_model adds the planner arguments
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
             verbose=verbose,

@@ -99,8 +99,10 @@ class AIFPolicy(BasePolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
+        data.pop("normalize_images")  # observations are state vectors, never images
         planner = self.planner
         data.update(
+            lr_schedule=self._dummy_schedule,
             net_arch=self.net_arch,
             reward_net_arch=self.reward_net_arch,
             activation_fn=self.activation_fn,

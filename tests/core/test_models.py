@@ -1,0 +1,154 @@
+"""Ensemble, reward model, training and particle rollouts against hand computations."""
+
+import pytest
+import torch as th
+from torch.nn import functional as F
+
+from aif_core import (
+    GaussianEnsemble,
+    Objective,
+    RewardModel,
+    fit_ensemble,
+    fit_reward,
+    imagine_step,
+    information_gain,
+    score_sequences,
+)
+from aif_core.training import gaussian_nll
+
+
+def linear_data(n: int = 600, seed: int = 0):
+    gen = th.Generator().manual_seed(seed)
+    states = th.randn(n, 3, generator=gen)
+    actions = th.rand(n, 2, generator=gen) * 2 - 1
+    next_states = states + 0.1 * actions @ th.tensor([[1.0, 0.0, -1.0], [0.5, 2.0, 0.0]])
+    return states, actions, next_states + 0.01 * th.randn(n, 3, generator=gen)
+
+
+def test_batched_members_equal_a_loop_over_members():
+    th.manual_seed(0)
+    model = GaussianEnsemble(3, 2, ensemble_size=4, hidden_sizes=(8, 8))
+    states, actions = th.randn(5, 3), th.randn(5, 2)
+    mean, logvar = model(states, actions)
+    assert mean.shape == logvar.shape == (4, 5, 3)
+    x = model.input_normalizer(th.cat([states, actions], -1))
+    for i in range(4):
+        h = x
+        for layer in model.hidden:
+            h = F.silu(h @ layer.weight[i] + layer.bias[i])
+        out = h @ model.head.weight[i] + model.head.bias[i]
+        th.testing.assert_close(mean[i], out[:, :3])
+    assert (logvar <= model.max_logvar).all() and (logvar >= model.min_logvar).all()
+
+
+def test_sampled_next_states_follow_the_mixture():
+    th.manual_seed(0)
+    model = GaussianEnsemble(1, 1, ensemble_size=2, hidden_sizes=(4,))
+    model.delta_normalizer.mean.fill_(0.5)
+    model.delta_normalizer.std.fill_(2.0)
+    n = 200_000
+    states = th.zeros(n, 1)
+    mean = th.tensor([-1.0, 1.0]).view(2, 1, 1).expand(2, n, 1)
+    logvar = th.log(th.tensor([0.25, 1.0])).view(2, 1, 1).expand(2, n, 1)
+    x = model.sample_next_state(states, mean, logvar, th.Generator().manual_seed(0))
+    # In raw units the members are N(0.5 - 2, 1) and N(0.5 + 2, 4): mixture mean 0.5, var 0.5*(1+4) + 4.
+    assert x.mean().item() == pytest.approx(0.5, abs=0.02)
+    assert x.var().item() == pytest.approx(6.5, rel=0.02)
+
+
+def test_fit_ensemble_learns_a_linear_system_and_members_differ():
+    th.manual_seed(0)
+    states, actions, next_states = linear_data()
+    model = GaussianEnsemble(3, 2, ensemble_size=3, hidden_sizes=(32, 32))
+    before = gaussian_nll(*model(states, actions), model.delta_normalizer(next_states - states))
+    fit = fit_ensemble(model, states, actions, next_states, n_epochs=60, batch_size=64)
+    mean, var = model.next_state_moments(states, actions)
+    assert fit.holdout_loss is None and fit.n_train == 600
+    assert (mean - next_states).abs().mean() < 0.02
+    assert fit.train_loss < before.mean().item() - 1.0
+    assert not th.allclose(mean[0], mean[1])  # bootstraps and initialisations differ per member
+
+
+def test_holdout_keeps_each_members_best_epoch():
+    th.manual_seed(0)
+    states, actions, next_states = linear_data(300)
+    model = GaussianEnsemble(3, 2, ensemble_size=2, hidden_sizes=(16,))
+    fit = fit_ensemble(model, states, actions, next_states, n_epochs=5, holdout_ratio=0.2)
+    assert fit.n_train == 240 and fit.holdout_loss is not None
+    assert th.isfinite(th.tensor(fit.holdout_loss))
+
+
+def test_cold_start_reinitialises_and_warm_start_keeps_weights():
+    th.manual_seed(0)
+    states, actions, next_states = linear_data(200)
+    model = GaussianEnsemble(3, 2, ensemble_size=2, hidden_sizes=(16,))
+    fit_ensemble(model, states, actions, next_states, n_epochs=20)
+    trained = model.head.weight.detach().clone()
+    fit_ensemble(model, states, actions, next_states, n_epochs=0, cold_start=False)
+    assert th.equal(model.head.weight, trained)
+    fit_ensemble(model, states, actions, next_states, n_epochs=0, cold_start=True)
+    assert not th.equal(model.head.weight, trained)
+
+
+def test_fit_reward_on_aligned_pairs():
+    th.manual_seed(0)
+    states, actions, _ = linear_data()
+    rewards = states[:, 0] * actions[:, 1]
+    model = RewardModel(3, 2, hidden_sizes=(64, 64))
+    fit = fit_reward(model, states, actions, rewards, n_epochs=80, batch_size=64)
+    assert fit.train_loss < 0.01
+    assert (model(states, actions) - rewards).abs().mean() < 0.1
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_fitting_non_finite_data_raises(bad):
+    states, actions, next_states = linear_data(50)
+    states[3, 1] = bad
+    with pytest.raises(ValueError, match="NaN or inf"):
+        fit_ensemble(GaussianEnsemble(3, 2, 2, (8,)), states, actions, next_states, n_epochs=1)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        fit_reward(RewardModel(3, 2, (8,)), states, actions, states[:, 0], n_epochs=1)
+
+
+def constant_drift_ensemble(drift: th.Tensor, n_members: int = 3) -> GaussianEnsemble:
+    """An ensemble whose every member predicts s + drift with (almost) no noise."""
+    model = GaussianEnsemble(drift.numel(), 1, n_members, hidden_sizes=(4,))
+    with th.no_grad():
+        model.head.weight.zero_()
+        model.head.bias.zero_()
+        model.head.bias[..., drift.numel() :] = -30.0  # log-variance at its lower bound
+        model.min_logvar.fill_(-30.0)
+        model.delta_normalizer.mean.copy_(drift)
+    return model
+
+
+def test_rollout_scores_a_known_trajectory():
+    # s_tau = s_0 + tau * c; the reward of step tau is scored on (s_tau, a_tau): sum_tau (s_tau[0] + a_tau).
+    drift = th.tensor([0.5, -1.0])
+    model = constant_drift_ensemble(drift)
+
+    def reward_fn(s, a, s_next):
+        return s[:, 0] + a[:, 0]
+
+    states = th.tensor([[1.0, 0.0], [-2.0, 3.0]])
+    actions = th.rand(2, 4, 3, 1) * 2 - 1
+    scores = score_sequences(model, reward_fn, Objective("reward"), states, actions, n_particles=3)
+    tau = th.arange(3.0)
+    expected = (states[:, None, 0:1] + 0.5 * tau).sum(-1) + actions[..., 0].sum(-1)
+    th.testing.assert_close(scores.score, expected, atol=1e-4, rtol=0)
+    th.testing.assert_close(scores.epistemic, th.zeros(2, 4))
+
+
+def test_every_member_is_evaluated_on_the_same_particle_state():
+    th.manual_seed(0)
+    model = GaussianEnsemble(2, 1, ensemble_size=4, hidden_sizes=(8,))
+    states, actions = th.randn(6, 2), th.rand(6, 1)
+    objective = Objective("info")
+    _, _, epistemic = imagine_step(model, lambda s, a, n: s[:, 0], objective, states, actions)
+    th.testing.assert_close(epistemic, information_gain(*model(states, actions)))
+
+
+def test_rollout_rejects_mismatched_states():
+    model = GaussianEnsemble(2, 1, ensemble_size=2, hidden_sizes=(4,))
+    with pytest.raises(ValueError, match="states must have shape"):
+        score_sequences(model, RewardModel(2, 1, (4,)), Objective(), th.zeros(3, 2), th.zeros(2, 5, 4, 1))
