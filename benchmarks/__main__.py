@@ -1,0 +1,168 @@
+"""Command line: ``python -m benchmarks {run,report,quick}``; ``--help`` lists suites, algorithms, tasks
+and profiles."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from benchmarks import store
+from benchmarks.algorithms import ALGORITHMS
+from benchmarks.jobs import Job
+from benchmarks.profiles import PROFILES
+from benchmarks.report import available, write_report
+from benchmarks.runners import make_runner
+from benchmarks.suites import SUITES
+from benchmarks.tasks import TASKS
+
+DEFAULT_RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def catalogue() -> str:
+    """The registries, for the help text."""
+    lines = ["suites:"]
+    for s in SUITES.values():
+        lines.append(
+            f"  {s.name:<18} {s.description}\n{'':21}tasks {', '.join(s.tasks)}; algorithms "
+            f"{', '.join(s.algorithms)}; seeds {', '.join(map(str, s.seeds))}; profile {s.default_profile}"
+        )
+    lines.append("algorithms:")
+    lines += [f"  {a.name:<18} {a.description}" for a in ALGORITHMS.values()]
+    lines.append("tasks:")
+    lines += [f"  {t.name:<18} {t.description} ({t.env_id})" for t in TASKS.values()]
+    lines.append("profiles:")
+    lines += [f"  {p.name:<18} {p.description} (device {p.device})" for p in PROFILES.values()]
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    formatter = argparse.RawDescriptionHelpFormatter
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks",
+        description="Benchmarks of the active-inference agents against SAC (resumable, one file per job).",
+        epilog=catalogue(),
+        formatter_class=formatter,
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def common(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--results-dir", type=Path, default=DEFAULT_RESULTS, help="root of the results tree")
+
+    def running(p: argparse.ArgumentParser, jobs: int = 1) -> None:
+        p.add_argument("--jobs", type=int, default=jobs, help=f"parallel worker processes (default {jobs})")
+        p.add_argument(
+            "--threads", type=int, default=None, help="torch threads per job (default cores // jobs)"
+        )
+        p.add_argument("--device", default=None, help="torch device overriding the profile's")
+
+    run = sub.add_parser(
+        "run", help="run (or resume) a suite's jobs", epilog=catalogue(), formatter_class=formatter
+    )
+    run.add_argument("--suite", required=True, help="suite name")
+    run.add_argument("--profile", default=None, help="profile name (default: the suite's)")
+    run.add_argument("--task", nargs="+", default=None, help="only these tasks of the suite")
+    run.add_argument("--algorithm", nargs="+", default=None, help="only these algorithms of the suite")
+    run.add_argument("--seeds", type=int, nargs="+", default=None, help="seeds (default: the suite's)")
+    running(run)
+    common(run)
+
+    report = sub.add_parser("report", help="write markdown tables and learning curves of finished jobs")
+    report.add_argument("--suite", default=None, help="only this suite")
+    report.add_argument("--profile", default=None, help="only this profile")
+    common(report)
+
+    quick = sub.add_parser("quick", help="run the quick suite (profile cpu), then print and write its report")
+    quick.add_argument("--profile", default="cpu", help="profile name (default cpu)")
+    running(quick, jobs=os.cpu_count() or 1)
+    common(quick)
+    return parser
+
+
+def select_jobs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> list[Job]:
+    """The jobs the arguments name; ``parser.error`` (exit status 2) for anything unknown."""
+
+    def check(kind: str, names: Sequence[str] | None, known: dict, in_suite: Sequence[str]) -> None:
+        for name in names or ():
+            if name not in known:
+                parser.error(f"unknown {kind} {name!r}; known {kind}s: {', '.join(known)}")
+            if name not in in_suite:
+                parser.error(
+                    f"{kind} {name!r} is not in suite {args.suite!r} (its {kind}s: {', '.join(in_suite)})"
+                )
+
+    if args.suite not in SUITES:
+        parser.error(f"unknown suite {args.suite!r}; known suites: {', '.join(SUITES)}")
+    suite = SUITES[args.suite]
+    profile = args.profile or suite.default_profile
+    if profile not in PROFILES:
+        parser.error(f"unknown profile {profile!r}; known profiles: {', '.join(PROFILES)}")
+    check("task", args.task, TASKS, suite.tasks)
+    check("algorithm", args.algorithm, ALGORITHMS, suite.algorithms)
+    jobs = suite.jobs(profile, args.task, args.algorithm, args.seeds)
+    missing = sorted({j.task for j in jobs} - set(PROFILES[profile].tasks))
+    if missing:
+        parser.error(f"profile {profile!r} has no settings for task(s) {', '.join(missing)}")
+    return jobs
+
+
+def run_jobs(
+    jobs: list[Job], results_dir: Path, n_workers: int, threads: int | None, device: str | None
+) -> int:
+    """Run the unfinished jobs; print one line per job; return the number that failed."""
+    todo = [j for j in jobs if store.job_status(j.path(results_dir)) != "done"]
+    print(
+        f"{len(jobs)} jobs, {len(jobs) - len(todo)} already done, "
+        f"running {len(todo)} with {n_workers} worker(s)"
+    )
+    start, failed = time.perf_counter(), 0
+    for outcome in make_runner(n_workers, threads).run(todo, results_dir, device):
+        line = f"[{time.perf_counter() - start:7.1f}s] {outcome.status:8} {outcome.job.key}"
+        if outcome.status == "finished":
+            line += f": {outcome.episodes} episodes in {outcome.wall_time:.1f}s"
+        print(line, flush=True)
+        if outcome.status == "failed":
+            failed += 1
+            print(outcome.error, file=sys.stderr)
+    print(f"total wall time {time.perf_counter() - start:.1f}s; {failed} failed", flush=True)
+    return failed
+
+
+def report(results_dir: Path, suite: str | None, profile: str | None, echo: bool = False) -> int:
+    """Write the reports of every (suite, profile) with results; return 1 if there were none."""
+    pairs = [(s, p) for s, p in available(results_dir) if suite in (None, s) and profile in (None, p)]
+    if not pairs:
+        print(
+            f"no results under {results_dir} for suite {suite or 'any'}, profile {profile or 'any'}",
+            file=sys.stderr,
+        )
+        return 1
+    for s, p in pairs:
+        md, png, text = write_report(results_dir, s, p)
+        if echo:
+            print(text)
+        print(f"wrote {md} and {png}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command == "report":
+        return report(args.results_dir, args.suite, args.profile)
+    if args.command == "quick":
+        args.suite, args.task, args.algorithm, args.seeds = "quick", None, None, None
+    jobs = select_jobs(parser, args)
+    if args.jobs < 1 or (args.threads is not None and args.threads < 1):
+        parser.error(f"--jobs and --threads must be >= 1, got {args.jobs} and {args.threads}")
+    failed = run_jobs(jobs, args.results_dir, args.jobs, args.threads, args.device)
+    if args.command == "quick":
+        report(args.results_dir, "quick", jobs[0].profile, echo=True)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,67 @@
+"""Algorithms: how each agent is built from a task and a profile's hyperparameters.
+
+An algorithm is a *variant* (``aif`` = AIF scoring FEEF) of a *family* whose sizes the profile sets
+(``aif``, ``sac``). Builders return an SB3 ``BaseAlgorithm``; the job runner only calls
+``learn(total_timesteps, callback, log_interval)``. A non-SB3 agent (``torchrl_aif``) plugs in with an
+adapter object exposing the same ``learn`` and feeding :class:`benchmarks.recording.EpisodeRecorder`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+from stable_baselines3.common.base_class import BaseAlgorithm
+
+from benchmarks.tasks import TaskSpec
+
+#: ``build(env, task, kwargs, seed, device) -> model``.
+Builder = Callable[[gym.Env, TaskSpec, dict[str, Any], int, str], BaseAlgorithm]
+
+
+@dataclass(frozen=True)
+class AlgorithmSpec:
+    """A benchmark agent.
+
+    :param name: registry key, also the results folder name.
+    :param family: key of the profile's hyperparameters.
+    :param description: one line for ``--help``.
+    :param build: constructs the agent.
+    """
+
+    name: str
+    family: str
+    description: str
+    build: Builder
+
+
+def build_aif(
+    env: gym.Env, task: TaskSpec, kwargs: dict[str, Any], seed: int, device: str, objective: str = "feef"
+) -> BaseAlgorithm:
+    """AIF with ``objective``; FEEF and EFE prefer the task's maximum reward (None for dense tasks)."""
+    from sb3_aif import AIF
+
+    if objective in ("feef", "efe"):
+        kwargs = {"preferred_reward": task.max_reward, **kwargs}
+    return AIF("MlpPolicy", env, objective=objective, seed=seed, device=device, **kwargs)
+
+
+def build_sac(env: gym.Env, task: TaskSpec, kwargs: dict[str, Any], seed: int, device: str) -> BaseAlgorithm:
+    """SB3's SAC, with its defaults unless the profile overrides them."""
+    from stable_baselines3 import SAC
+
+    return SAC("MlpPolicy", env, seed=seed, device=device, **kwargs)
+
+
+ALGORITHMS: dict[str, AlgorithmSpec] = {
+    a.name: a
+    for a in (
+        AlgorithmSpec("aif", "aif", "sb3_aif.AIF, free energy of the expected future (eq. 3.18)", build_aif),
+        AlgorithmSpec("sac", "sac", "stable_baselines3.SAC", build_sac),
+    )
+}
+
+# Later variants are one line each, e.g. the ch. 3 baselines:
+# AlgorithmSpec("aif-reward", "aif", "...", functools.partial(build_aif, objective="reward")).

@@ -1,0 +1,176 @@
+"""Profiles: episode lengths, budgets and agent hyperparameters sized for a machine (SPEC §5).
+
+A profile maps each task to its :class:`TaskSettings` and each algorithm *family* (``aif``, ``sac``, later
+``chi``) to constructor arguments, optionally refined per task with a ``"family@task"`` key. The same
+settings build the environment of every agent in a job, so AIF and SAC always see the same env, wrappers,
+episode length, action repeat and number of environment steps.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class TaskSettings:
+    """How long a task runs in one job.
+
+    :param episode_steps: raw environment steps per episode (the time limit inside the action repeat).
+    :param action_repeat: raw steps per agent decision.
+    :param n_episodes: budget, in full-length episodes: every agent gets ``n_episodes * decisions`` agent
+        steps. Episodes that end early (a reached goal) leave room for more episodes.
+    """
+
+    episode_steps: int
+    action_repeat: int
+    n_episodes: int
+
+    @property
+    def decisions(self) -> int:
+        """Agent steps in a full-length episode."""
+        return math.ceil(self.episode_steps / self.action_repeat)
+
+    @property
+    def total_timesteps(self) -> int:
+        """Agent steps (SB3 timesteps) of one job."""
+        return self.n_episodes * self.decisions
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A named set of task settings and hyperparameters.
+
+    :param name: registry key.
+    :param description: one line for ``--help``.
+    :param device: torch device of the agents ("cpu", "auto" for CUDA when present).
+    :param tasks: task name -> settings; a task missing here cannot run under this profile.
+    :param hyperparameters: ``"family"`` or ``"family@task"`` -> constructor keyword arguments.
+    """
+
+    name: str
+    description: str
+    device: str
+    tasks: Mapping[str, TaskSettings]
+    hyperparameters: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+
+    def settings(self, task: str) -> TaskSettings:
+        """The settings of ``task``; ``KeyError`` with the profile's tasks when it has none."""
+        if task not in self.tasks:
+            raise KeyError(
+                f"profile {self.name!r} has no settings for task {task!r} (it has {sorted(self.tasks)})"
+            )
+        return self.tasks[task]
+
+    def algorithm_kwargs(self, family: str, task: str) -> dict[str, Any]:
+        """Family-wide arguments updated by the task-specific ones (deep copies of lists/dicts)."""
+        merged: dict[str, Any] = {}
+        for key in (family, f"{family}@{task}"):
+            for name, value in self.hyperparameters.get(key, {}).items():
+                merged[name] = _copy(value)
+        return merged
+
+
+def _copy(value: Any) -> Any:
+    """Copy nested lists and dicts so that agents never share (and mutate) the profile's data."""
+    if isinstance(value, dict):
+        return {k: _copy(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_copy(v) for v in value]
+    return value
+
+
+#: AIF on a 2-core CPU: small networks and planner; solved the sparse Mountain Car in the first planned
+#: episode at seed 0 in a smoke test, about 3 s per 100-decision episode with one thread.
+_CPU_AIF = dict(
+    ensemble_size=5,
+    horizon=20,
+    n_candidates=200,
+    top_k=20,
+    n_iterations=4,
+    n_epochs=30,
+    policy_kwargs=dict(net_arch=[64, 64], reward_net_arch=[64, 64]),
+)
+
+CPU = Profile(
+    name="cpu",
+    description="small agents and short budgets that a 2-core CPU finishes in minutes",
+    device="cpu",
+    tasks={
+        # 300 raw steps, action repeat 3: 100 decisions per episode (the original code: 500 raw steps).
+        "mountain_car": TaskSettings(episode_steps=300, action_repeat=3, n_episodes=10),
+        "half_cheetah_run": TaskSettings(episode_steps=100, action_repeat=2, n_episodes=20),
+        "half_cheetah_flip": TaskSettings(episode_steps=100, action_repeat=2, n_episodes=20),
+        "point_mass": TaskSettings(episode_steps=100, action_repeat=1, n_episodes=20),
+    },
+    hyperparameters={"aif": _CPU_AIF, "sac": {}},
+)
+
+#: The original code's per-task values (SPEC §5 table): ensemble, hidden width (3 ensemble layers, 2 reward
+#: layers of that width), horizon, iterations, candidates/top, epochs, action repeat, info weight.
+THESIS = Profile(
+    name="thesis",
+    description="the thesis' hyperparameters (SPEC §5), sized for a GPU",
+    device="auto",
+    tasks={
+        # Original code: 500 raw steps with action repeat 3; thesis text: 25 episodes.
+        "mountain_car": TaskSettings(episode_steps=500, action_repeat=3, n_episodes=25),
+        # Original code: 100 raw steps, action repeat 2, 100 episodes.
+        "half_cheetah_run": TaskSettings(episode_steps=100, action_repeat=2, n_episodes=100),
+        "half_cheetah_flip": TaskSettings(episode_steps=100, action_repeat=2, n_episodes=100),
+        # Not in the table: the env's default length; 300 episodes span the reward change at 250 (Fig. 6.9).
+        "point_mass": TaskSettings(episode_steps=100, action_repeat=1, n_episodes=300),
+    },
+    hyperparameters={
+        # Thesis §3.4.6 defaults: hidden 400, lr 1e-3, 100 epochs, horizon 30, 700/70, 7 iterations.
+        "aif": dict(
+            ensemble_size=5,
+            horizon=30,
+            n_candidates=700,
+            top_k=70,
+            n_iterations=7,
+            n_epochs=100,
+            learning_rate=1e-3,
+            policy_kwargs=dict(net_arch=[400, 400, 400], reward_net_arch=[400, 400]),
+        ),
+        "aif@mountain_car": dict(
+            ensemble_size=25,
+            horizon=30,
+            n_iterations=5,
+            n_candidates=500,
+            top_k=50,
+            info_weight=1.0,
+            policy_kwargs=dict(net_arch=[200, 200, 200], reward_net_arch=[200, 200]),
+        ),
+        **{
+            f"aif@{task}": dict(ensemble_size=15, horizon=15, n_iterations=7, info_weight=0.1)
+            for task in ("half_cheetah_run", "half_cheetah_flip")
+        },
+        "sac": {},
+    },
+)
+
+#: Tiny agents and episodes for the test suite: seconds per job, no meaningful numbers.
+TEST = Profile(
+    name="test",
+    description="tiny agents and 10-decision episodes, for the harness' own tests",
+    device="cpu",
+    tasks={"mountain_car": TaskSettings(episode_steps=30, action_repeat=3, n_episodes=30)},
+    hyperparameters={
+        "aif": dict(
+            ensemble_size=2,
+            horizon=3,
+            n_candidates=16,
+            top_k=4,
+            n_iterations=1,
+            n_epochs=2,
+            batch_size=32,
+            policy_kwargs=dict(net_arch=[16], reward_net_arch=[16]),
+        ),
+        "sac": dict(learning_starts=10, batch_size=16, buffer_size=1000, policy_kwargs=dict(net_arch=[16])),
+    },
+)
+
+PROFILES: dict[str, Profile] = {p.name: p for p in (CPU, THESIS, TEST)}

@@ -1,0 +1,174 @@
+"""Per-episode records written while an agent learns, through an SB3 callback.
+
+:class:`EpisodeRecorder` is framework-free: it takes the vectorised ``dones`` / ``infos`` / ``new_obs`` of
+every step. :class:`RecorderCallback` feeds it from SB3's ``self.locals``; a TorchRL adapter can feed it
+from a collector's batches.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
+
+from benchmarks.store import RecordWriter
+
+#: Logger keys copied into episode records: SB3 averages ``plan/*`` over the steps since the last dump,
+#: and the job runner dumps at every episode end (``log_interval=1``), so each value is the episode's mean.
+LOGGED_PREFIXES = ("plan/",)
+LOGGED_KEYS = ("train/model_nll",)
+
+
+def jsonable(value: Any) -> Any:
+    """``value`` with anything JSON cannot hold (classes, callables, arrays) turned into plain data."""
+    if isinstance(value, Mapping):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    if isinstance(value, type):
+        return f"{value.__module__}.{value.__qualname__}"
+    return repr(value)
+
+
+class CoverageGrid:
+    """Share of a regular grid over (some dimensions of) the observation box visited so far.
+
+    Thesis Fig. 3.3: the state coverage of Mountain Car on a position x velocity grid. Observations
+    outside the box are clipped into its edge cells.
+
+    :param space: the observation Box; its (finite) bounds span the grid.
+    :param dims: observation dimensions of the grid.
+    :param bins: cells per dimension.
+    """
+
+    def __init__(self, space: spaces.Box, dims: Sequence[int], bins: int = 20) -> None:
+        self.dims = list(dims)
+        self.low = np.asarray(space.low, dtype=np.float64)[self.dims]
+        self.high = np.asarray(space.high, dtype=np.float64)[self.dims]
+        if not (np.isfinite(self.low).all() and np.isfinite(self.high).all()):
+            raise ValueError(f"coverage needs finite observation bounds, got {space}")
+        self.bins = bins
+        self.visited = np.zeros((bins,) * len(self.dims), dtype=bool)
+
+    def update(self, obs: np.ndarray) -> None:
+        """Mark the cells of a batch of observations, shape (n, obs_dim)."""
+        obs = np.asarray(obs, dtype=np.float64)
+        x = obs.reshape(-1, obs.shape[-1])[:, self.dims]
+        cells = np.floor((x - self.low) / (self.high - self.low) * self.bins).astype(int)
+        cells = np.clip(cells, 0, self.bins - 1)
+        self.visited[tuple(cells.T)] = True
+
+    @property
+    def share(self) -> float:
+        """Visited cells / all cells, in [0, 1]."""
+        return float(self.visited.mean())
+
+
+class EpisodeRecorder:
+    """Writes one ``episode`` record per finished episode.
+
+    :param writer: the job's record writer.
+    :param job_fields: suite, task, algorithm, seed and profile, copied into every record.
+    :param coverage: grid to update with every visited state, or None.
+    :param start_time: ``time.perf_counter()`` at the job's start; ``wall_time`` counts from it.
+    """
+
+    def __init__(
+        self,
+        writer: RecordWriter,
+        job_fields: Mapping[str, Any],
+        coverage: CoverageGrid | None = None,
+        start_time: float | None = None,
+    ) -> None:
+        self.writer = writer
+        self.job_fields = dict(job_fields)
+        self.coverage = coverage
+        self.start_time = time.perf_counter() if start_time is None else start_time
+        self.episodes = 0
+
+    def on_reset(self, obs: np.ndarray) -> None:
+        """The first observations of the run (later resets arrive as ``new_obs`` after a done)."""
+        if self.coverage is not None:
+            self.coverage.update(obs)
+
+    def on_step(
+        self,
+        env_steps: int,
+        dones: np.ndarray,
+        infos: Sequence[Mapping[str, Any]],
+        new_obs: np.ndarray,
+        extras: Mapping[str, float] | None = None,
+    ) -> None:
+        """Record the episodes that ended at this vectorised step.
+
+        :param env_steps: agent steps so far (all envs).
+        :param dones: (n_envs,) episode ends.
+        :param infos: per-env infos; Monitor's ``info["episode"]`` holds return and length.
+        :param new_obs: (n_envs, obs_dim) observations after the step (reset ones where done).
+        :param extras: values to add to the records (planner statistics).
+        """
+        if self.coverage is not None:
+            # At a done, new_obs is already the next episode's first state; the last state is in the info.
+            self.coverage.update(new_obs)
+            for done, info in zip(dones, infos):
+                if done and "terminal_observation" in info:
+                    self.coverage.update(np.asarray(info["terminal_observation"])[None])
+        for done, info in zip(dones, infos):
+            if not done or "episode" not in info:
+                continue
+            self.episodes += 1
+            success = info.get("is_success")
+            record: dict[str, Any] = dict(
+                type="episode",
+                **self.job_fields,
+                episode=self.episodes,
+                env_steps=int(env_steps),
+                # Monitor's "r" is the episode's summed reward; "l" its length in agent steps.
+                **{"return": float(info["episode"]["r"])},
+                success=None if success is None else bool(success),
+                length=int(info["episode"]["l"]),
+                wall_time=time.perf_counter() - self.start_time,
+            )
+            if self.coverage is not None:
+                record["coverage"] = self.coverage.share
+            for key, value in (extras or {}).items():
+                if isinstance(value, int | float) and math.isfinite(value):
+                    record[key] = float(value)
+            self.writer.write(record)
+
+
+class RecorderCallback(BaseCallback):
+    """SB3 callback feeding an :class:`EpisodeRecorder` from ``self.locals`` after every step."""
+
+    def __init__(self, recorder: EpisodeRecorder) -> None:
+        super().__init__()
+        self.recorder = recorder
+
+    def _on_training_start(self) -> None:
+        if self.model._last_obs is not None:
+            self.recorder.on_reset(np.asarray(self.model._last_obs))
+
+    def _logged_values(self) -> dict[str, float]:
+        """``plan/time_ms`` -> ``plan_time_ms`` etc., from the logger's running means."""
+        values = {}
+        for key, value in self.logger.name_to_value.items():
+            if key.startswith(LOGGED_PREFIXES) or key in LOGGED_KEYS:
+                values[key.split("/", 1)[-1] if key in LOGGED_KEYS else key.replace("/", "_")] = value
+        return values
+
+    def _on_step(self) -> bool:
+        dones = np.asarray(self.locals["dones"])
+        extras = self._logged_values() if dones.any() else None
+        self.recorder.on_step(self.num_timesteps, dones, self.locals["infos"], self.locals["new_obs"], extras)
+        return True

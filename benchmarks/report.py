@@ -1,0 +1,262 @@
+"""Reports: markdown tables headed by what ran, and learning-curve PNGs, from the job files.
+
+Per (task, algorithm) every finished seed gives one number per statistic (its mean return per episode,
+its success rate, ...); the table shows their mean ± sample std over seeds, and for the return also the
+interquartile mean with a 95% percentile-bootstrap interval over seeds. Unfinished jobs are listed, not
+counted.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks import store
+from benchmarks.stats import bootstrap_ci, iqm, mean_std
+from benchmarks.store import JobRecords
+
+REPORT_NAME = "report.md"
+CURVES_NAME = "curves.png"
+
+
+@dataclass
+class SeedSummary:
+    """Statistics of one finished job; None where the task or agent does not provide them."""
+
+    seed: int
+    episodes: int
+    env_steps: int
+    mean_return: float
+    success_rate: float | None
+    first_success: int | None
+    final_coverage: float | None
+    plan_time_ms: float | None
+    wall_time: float
+
+
+def summarise_seed(job: JobRecords) -> SeedSummary:
+    """One job's statistics; episodes are numbered from 1."""
+    eps = job.episodes
+    returns = [e["return"] for e in eps]
+    flags = [e["success"] for e in eps if e.get("success") is not None]
+    first = next((e["episode"] for e in eps if e.get("success")), None)
+    coverage = [e["coverage"] for e in eps if "coverage" in e]
+    planned = [(e["plan_time_ms"], e["length"]) for e in eps if "plan_time_ms" in e]
+    # Mean per planned step: episodes weighted by their length.
+    plan = sum(t * n for t, n in planned) / sum(n for _, n in planned) if planned else None
+    done = job.done or {}
+    return SeedSummary(
+        seed=int((job.start or eps[0])["seed"]),
+        episodes=len(eps),
+        env_steps=int(done.get("env_steps", eps[-1]["env_steps"] if eps else 0)),
+        mean_return=float(np.mean(returns)) if returns else float("nan"),
+        success_rate=float(np.mean(flags)) if flags else None,
+        first_success=first,
+        final_coverage=coverage[-1] if coverage else None,
+        plan_time_ms=plan,
+        wall_time=float(done.get("wall_time", eps[-1]["wall_time"] if eps else 0.0)),
+    )
+
+
+def _pm(values: Sequence[float | None], fmt: str = ".2f") -> str:
+    """``mean ± std`` of the non-None values, or a dash."""
+    x = [v for v in values if v is not None]
+    if not x:
+        return "–"
+    mean, std = mean_std(x)
+    return f"{mean:{fmt}} ± {std:{fmt}}"
+
+
+def table_rows(by_algorithm: dict[str, list[SeedSummary]]) -> list[dict[str, str]]:
+    """One formatted row per algorithm."""
+    rows = []
+    for algorithm, seeds in by_algorithm.items():
+        seeds = sorted(seeds, key=lambda s: s.seed)
+        returns = [s.mean_return for s in seeds]
+        low, high = bootstrap_ci(returns)
+        rows.append(
+            {
+                "algorithm": algorithm,
+                "seeds": ", ".join(str(s.seed) for s in seeds),
+                "episodes": ", ".join(str(s.episodes) for s in seeds),
+                "first success (episode, per seed)": ", ".join(
+                    "never" if s.first_success is None else str(s.first_success) for s in seeds
+                ),
+                "return / episode": _pm(returns),
+                "IQM [95% CI]": f"{iqm(returns):.2f} [{low:.2f}, {high:.2f}]",
+                "success rate": _pm([s.success_rate for s in seeds]),
+                "final coverage": _pm([s.final_coverage for s in seeds]),
+                "plan ms / step": _pm([s.plan_time_ms for s in seeds], ".1f"),
+                "wall time s": _pm([s.wall_time for s in seeds], ".0f"),
+            }
+        )
+    return rows
+
+
+def markdown_table(rows: list[dict[str, str]]) -> str:
+    """A GitHub markdown table of rows sharing the same keys."""
+    if not rows:
+        return "(no finished jobs)\n"
+    keys = list(rows[0])
+    lines = ["| " + " | ".join(keys) + " |", "|" + "|".join("---" for _ in keys) + "|"]
+    lines += ["| " + " | ".join(r[k] for k in keys) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _unique(values: list[Any]) -> list[Any]:
+    out: list[Any] = []
+    for v in values:
+        if v not in out:
+            out.append(v)
+    return out
+
+
+def _machine_line(machine: dict[str, Any]) -> str:
+    gpu = machine.get("gpu") or "none"
+    return (
+        f"{machine.get('platform')}, {machine.get('cpu_count')} CPUs, Python {machine.get('python')}, "
+        f"torch {machine.get('torch')}, GPU: {gpu}"
+    )
+
+
+def header(suite: str, profile: str, jobs: list[JobRecords]) -> str:
+    """What ran: profile, machines, dates, commits, devices and threads, job counts."""
+    starts = [j.start for j in jobs if j.start]
+    finished = [j for j in jobs if j.finished]
+    commits = _unique([s.get("commit") for s in starts])
+    commit_text = ", ".join(
+        "unknown (no git)"
+        if c is None
+        else f"`{c['commit'][:12]}`" + (" (uncommitted changes)" if c["dirty"] else "")
+        for c in commits
+    )
+    began = min((s["started_at"] for s in starts), default="?")
+    ended = max((j.done["finished_at"] for j in finished), default="?")
+    lines = [
+        f"# Benchmark report: suite `{suite}`, profile `{profile}`",
+        "",
+        f"- generated: {store.now()} by `python -m benchmarks report`",
+        f"- jobs: {len(finished)} finished, {len(jobs) - len(finished)} unfinished; ran {began} to {ended}",
+        f"- commit: {commit_text or 'unknown'}",
+        *(f"- machine: {_machine_line(m)}" for m in _unique([s.get("machine", {}) for s in starts])),
+        "- device, torch threads per job: "
+        + ", ".join(
+            f"{d} x {t}" for d, t in _unique([(s.get("device"), s.get("torch_threads")) for s in starts])
+        ),
+        "- statistics over seeds: each seed's mean return per episode, its success rate etc.; "
+        "mean ± sample std; IQM = interquartile mean (mean of the middle 50%, = mean for < 4 seeds) "
+        "with a 95% percentile bootstrap interval (2000 resamples of the seeds); episodes numbered from 1",
+    ]
+    return "\n".join(lines) + "\n\n"
+
+
+def task_section(task: str, jobs: list[JobRecords]) -> str:
+    """Settings line and table of one task."""
+    finished = [j for j in jobs if j.finished]
+    by_algorithm: dict[str, list[SeedSummary]] = defaultdict(list)
+    for j in finished:
+        by_algorithm[j.start["algorithm"]].append(summarise_seed(j))
+    settings = _unique(
+        [
+            (
+                s["env_id"],
+                s["episode_steps"],
+                s["action_repeat"],
+                s["decisions_per_episode"],
+                s["budget_episodes"],
+                s["total_timesteps"],
+            )
+            for s in (j.start for j in jobs if j.start)
+        ]
+    )
+    lines = [f"## {task}", ""]
+    for env_id, raw, repeat, decisions, budget, steps in settings:
+        lines.append(
+            f"`{env_id}`: episodes of {raw} raw steps, action repeat {repeat} ({decisions} decisions); "
+            f"budget {budget} full-length episodes = {steps} env steps (decisions) per job; an episode "
+            "ends early at the goal, leaving room for more episodes."
+        )
+    seeds = sorted({j.start["seed"] for j in finished})
+    lines += ["", f"Seeds: {', '.join(map(str, seeds)) or 'none finished'}.", ""]
+    unfinished = [j.path.name for j in jobs if not j.finished]
+    if unfinished:
+        lines += [f"Unfinished (not counted): {', '.join(unfinished)}.", ""]
+    lines.append(markdown_table(table_rows(dict(sorted(by_algorithm.items())))))
+    return "\n".join(lines)
+
+
+def curve(jobs: list[JobRecords], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Episode numbers and the mean, min and max over seeds of ``key`` at each (seeds that reached it)."""
+    series = [[e[key] for e in j.episodes if key in e] for j in jobs]
+    length = max((len(s) for s in series), default=0)
+    episodes = np.arange(1, length + 1)
+    stacked = [[s[i] for s in series if len(s) > i] for i in range(length)]
+    mean = np.array([np.mean(v) for v in stacked])
+    return episodes, mean, np.array([min(v) for v in stacked]), np.array([max(v) for v in stacked])
+
+
+def plot_curves(by_task: dict[str, list[JobRecords]], path: Path, title: str) -> None:
+    """Return (and coverage, where recorded) per episode: mean over seeds with a min-max band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = ["return"] + (
+        ["coverage"]
+        if any("coverage" in e for js in by_task.values() for j in js for e in j.episodes)
+        else []
+    )
+    fig, axes = plt.subplots(
+        len(keys), len(by_task), figsize=(5 * len(by_task), 3.2 * len(keys)), squeeze=False
+    )
+    for col, (task, jobs) in enumerate(sorted(by_task.items())):
+        by_algorithm: dict[str, list[JobRecords]] = defaultdict(list)
+        for j in jobs:
+            if j.finished:
+                by_algorithm[j.start["algorithm"]].append(j)
+        for row, key in enumerate(keys):
+            ax = axes[row][col]
+            for algorithm, algo_jobs in sorted(by_algorithm.items()):
+                x, mean, low, high = curve(algo_jobs, key)
+                if x.size == 0:
+                    continue
+                (line,) = ax.plot(x, mean, marker="o", ms=3, label=f"{algorithm} ({len(algo_jobs)} seeds)")
+                ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2, lw=0)
+            ax.set_title(f"{task}: {key}")
+            ax.set_xlabel("episode")
+            ax.set_ylabel(key)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=8)
+    fig.suptitle(f"{title} (mean over seeds, band: min-max)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_report(results_dir: Path, suite: str, profile: str) -> tuple[Path, Path, str]:
+    """Write ``report.md`` and ``curves.png`` in ``<results>/<suite>/<profile>/``.
+
+    :return: the two paths and the markdown text.
+    """
+    jobs = store.load_results(results_dir, suite, profile)
+    by_task: dict[str, list[JobRecords]] = defaultdict(list)
+    for j in jobs:
+        by_task[j.path.parent.parent.name].append(j)
+    out = Path(results_dir) / suite / profile
+    text = header(suite, profile, jobs) + "\n".join(task_section(t, by_task[t]) for t in sorted(by_task))
+    text += f"\n![learning curves]({CURVES_NAME})\n"
+    (out / REPORT_NAME).write_text(text)
+    plot_curves(by_task, out / CURVES_NAME, f"suite {suite}, profile {profile}")
+    return out / REPORT_NAME, out / CURVES_NAME, text
+
+
+def available(results_dir: Path) -> list[tuple[str, str]]:
+    """(suite, profile) pairs that have at least one job file."""
+    pairs = {(p.parents[3].name, p.parents[2].name) for p in Path(results_dir).glob("*/*/*/*/seed*.jsonl")}
+    return sorted(pairs)

@@ -1,0 +1,107 @@
+"""Results on disk: one JSON-lines file per job, written record by record.
+
+Record types (the ``type`` field): one ``start`` (configuration, machine, commit), one ``episode`` per
+finished episode, written and fsync'ed when the episode ends, and a final ``done`` marker. A file without
+``done`` belongs to an unfinished job (see :mod:`benchmarks.jobs` for how it is resumed).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+
+def now() -> str:
+    """The current UTC time in ISO format, to the second."""
+    return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def read_records(path: Path) -> list[dict[str, Any]]:
+    """All records of a job file; a line cut short by a kill (always the last) is dropped."""
+    records = []
+    with open(path) as f:
+        for line in f:
+            try:
+                records.append(json.loads(line))
+            except json.JSONDecodeError:
+                break
+    return records
+
+
+def job_status(path: Path) -> str:
+    """``"missing"``, ``"done"`` (ends with a done record) or ``"partial"``."""
+    if not path.exists():
+        return "missing"
+    records = read_records(path)
+    return "done" if records and records[-1].get("type") == "done" else "partial"
+
+
+def set_aside(path: Path) -> Path:
+    """Rename an unfinished job file to the first free ``<name>.partial-<n>`` and return the new path."""
+    n = 1
+    while (target := path.with_name(f"{path.name}.partial-{n}")).exists():
+        n += 1
+    path.rename(target)
+    return target
+
+
+class RecordWriter:
+    """Appends records to a new job file; refuses to open an existing one, so nothing is overwritten."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "x")  # noqa: SIM115 - closed by close() / the context manager
+
+    def write(self, record: dict[str, Any]) -> None:
+        """Write one record and force it to disk: a kill afterwards cannot lose it."""
+        self._file.write(json.dumps(record, allow_nan=True) + "\n")
+        self._file.flush()
+        os.fsync(self._file.fileno())
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> RecordWriter:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+@dataclass
+class JobRecords:
+    """The parsed file of one job."""
+
+    path: Path
+    start: dict[str, Any] | None
+    episodes: list[dict[str, Any]]
+    done: dict[str, Any] | None
+
+    @property
+    def finished(self) -> bool:
+        return self.done is not None
+
+
+def load_job(path: Path) -> JobRecords:
+    """Parse one job file."""
+    records = read_records(path)
+    by_type: dict[str, list[dict[str, Any]]] = {"start": [], "episode": [], "done": []}
+    for r in records:
+        by_type.setdefault(r.get("type", ""), []).append(r)
+    start = by_type["start"][0] if by_type["start"] else None
+    done = by_type["done"][-1] if by_type["done"] else None
+    return JobRecords(path, start, by_type["episode"], done)
+
+
+def load_results(results_dir: Path, suite: str | None = None, profile: str | None = None) -> list[JobRecords]:
+    """Every job file under ``results_dir`` (set-aside partial files excluded), filtered by suite/profile."""
+    pattern = f"{suite or '*'}/{profile or '*'}/*/*/seed*.jsonl"
+    return [load_job(p) for p in sorted(Path(results_dir).glob(pattern))]

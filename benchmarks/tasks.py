@@ -1,0 +1,68 @@
+"""Tasks: which environment a job runs and how every agent's copy of it is built (SPEC §5)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+from stable_baselines3.common.monitor import Monitor
+
+from benchmarks.profiles import TaskSettings
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """A benchmark task.
+
+    :param name: registry key, also the results folder name.
+    :param env_id: gymnasium id (``import sb3_aif`` registers the ``sb3_aif/...`` ids).
+    :param description: one line for ``--help``.
+    :param max_reward: the task's maximum per-step reward, the mean of FEEF's preference prior (§3.4.5);
+        None for dense rewards without a known maximum.
+    :param coverage_dims: observation dimensions of the state-coverage grid (thesis Fig. 3.3), or None.
+    :param coverage_bins: cells per coverage dimension.
+    :param env_kwargs: further arguments of the env factory.
+    """
+
+    name: str
+    env_id: str
+    description: str
+    max_reward: float | None = None
+    coverage_dims: tuple[int, ...] | None = None
+    coverage_bins: int = 20
+    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+
+
+TASKS: dict[str, TaskSpec] = {
+    t.name: t
+    for t in (
+        TaskSpec(
+            "mountain_car",
+            "sb3_aif/SparseMountainCar-v0",
+            "sparse Mountain Car: reward 1 at the goal, else 0",
+            max_reward=1.0,
+            coverage_dims=(0, 1),
+        ),
+        TaskSpec("half_cheetah_run", "sb3_aif/HalfCheetahRun-v0", "Half-Cheetah run (needs mujoco)"),
+        TaskSpec("half_cheetah_flip", "sb3_aif/HalfCheetahFlip-v0", "Half-Cheetah flip (needs mujoco)"),
+        TaskSpec("point_mass", "sb3_aif/PointMassWall-v0", "2-D point mass through a hole in a wall (CHI)"),
+    )
+}
+
+
+def make_env(task: TaskSpec, settings: TaskSettings) -> gym.Env:
+    """The task's env with its time limit and action repeat, inside a ``Monitor`` (episode return/length).
+
+    Every algorithm of a job gets its env from here, so all see the same wrappers.
+    """
+    import sb3_aif  # noqa: F401  (registers the sb3_aif/... ids)
+
+    env = gym.make(
+        task.env_id,
+        episode_steps=settings.episode_steps,
+        action_repeat=settings.action_repeat,
+        **task.env_kwargs,
+    )
+    return Monitor(env)

@@ -1,0 +1,368 @@
+"""Throughput: how close the planner comes to the machine's matmul peak, and what share of an acting step
+is planning (``python -m benchmarks.throughput``; later the ``throughput`` suite).
+
+Four measurements in one run, written to ``results/throughput.{json,md}``:
+
+a. peak: dense fp32 ``th.mm`` of 2048 x 2048, best of several, all cores.
+b. planner: ``SequencePlanner.plan`` on a Half-Cheetah-sized problem (17-d state, 6-d action, ensemble of
+   5 x 3 x 400 SiLU, reward model AIF's default 2 x 200, 700 candidates, top 70, horizon 30, 7 iterations,
+   1 particle), objective FEEF with ``preferred_reward=None`` (Half-Cheetah has no known maximum reward,
+   so the extrinsic value is the expected reward) and the default KL information gain, on *untrained*
+   models (the cost does not depend on the weights). Achieved FLOP/s counts the matmuls only:
+   ``I * H * (ensemble.matmul_flops(N * P) + reward_model.matmul_flops(N * P))``; everything else
+   (sampling, information gain, top-k, refits) is overhead against that count.
+c. acting: AIF on Half-Cheetah run; after one random episode and a first fit, the planning share is the
+   summed plan time over the summed wall time of the acting steps (plan, env step, buffer insert),
+   fits excluded. On CPU the planner of (b) takes seconds per step, so (c) uses a smaller planner
+   (:data:`ACTING_CPU`) unless ``--acting full``.
+d. SAC: SB3 SAC's (default) training steps per second on the same env, after its learning starts.
+
+The machine is often shared: the load average before the run is recorded with the numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+
+from aif_core import GaussianEnsemble, Objective, RewardModel, SequencePlanner, score_sequences
+from benchmarks.machine import commit_info, machine_info
+from benchmarks.store import now
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Sizes of a planning problem."""
+
+    state_dim: int = 17
+    action_dim: int = 6
+    ensemble_size: int = 5
+    hidden: tuple[int, ...] = (400, 400, 400)
+    reward_hidden: tuple[int, ...] = (200, 200)
+    n_candidates: int = 700
+    top_k: int = 70
+    horizon: int = 30
+    n_iterations: int = 7
+    n_particles: int = 1
+
+
+HALF_CHEETAH = PlannerConfig()
+#: The acting measurement's planner on CPU: ~40x fewer FLOPs per plan than HALF_CHEETAH.
+ACTING_CPU = PlannerConfig(hidden=(200, 200, 200), n_candidates=200, top_k=20, horizon=15, n_iterations=4)
+
+
+def _sync(device: th.device) -> None:
+    if device.type == "cuda":
+        th.cuda.synchronize(device)
+
+
+def peak_matmul_flops(n: int = 2048, repeats: int = 10, device: str = "cpu") -> dict[str, float]:
+    """Best-of-``repeats`` FLOP/s of an n x n fp32 matmul (2 n^3 FLOPs)."""
+    dev = th.device(device)
+    a, b = th.randn(n, n, device=dev), th.randn(n, n, device=dev)
+    out = th.empty(n, n, device=dev)
+    th.mm(a, b, out=out)  # warm-up: thread pool, allocator, kernels
+    _sync(dev)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        th.mm(a, b, out=out)
+        _sync(dev)
+        times.append(time.perf_counter() - start)
+    return dict(n=n, best_s=min(times), median_s=float(np.median(times)), flops=2 * n**3 / min(times))
+
+
+def build_planner(config: PlannerConfig, device: th.device) -> tuple[Callable[[int | None], None], int]:
+    """Untrained models and a CEM planner; returns ``plan(n_iterations=None)`` and the matmul FLOPs of
+    one full plan."""
+    ensemble = GaussianEnsemble(config.state_dim, config.action_dim, config.ensemble_size, config.hidden)
+    reward = RewardModel(config.state_dim, config.action_dim, config.reward_hidden)
+    ensemble, reward = ensemble.to(device), reward.to(device)
+    objective = Objective("feef", preferred_reward=None)
+    planner = SequencePlanner(
+        config.action_dim, config.horizon, config.n_candidates, config.n_iterations, "cem", config.top_k
+    )
+    states = th.randn(1, config.state_dim, device=device)
+    rows = config.n_candidates * config.n_particles
+
+    def score(actions: th.Tensor) -> th.Tensor:
+        return score_sequences(ensemble, reward, objective, states, actions, config.n_particles).score
+
+    @th.no_grad()
+    def plan(n_iterations: int | None = None) -> None:
+        # Fewer iterations (a warm-up) run the very same per-step shapes, only fewer of them.
+        planner.n_iterations = n_iterations or config.n_iterations
+        init_mean, _ = planner.initial(1, device)
+        planner.plan(score, init_mean)
+        _sync(device)
+
+    flops = config.n_iterations * config.horizon * (ensemble.matmul_flops(rows) + reward.matmul_flops(rows))
+    return plan, flops
+
+
+def planner_flops(
+    config: PlannerConfig = HALF_CHEETAH, repeats: int = 3, device: str = "cpu"
+) -> dict[str, Any]:
+    """Time ``SequencePlanner.plan`` (after a one-iteration warm-up) and report the achieved matmul FLOP/s
+    of the median and the best call."""
+    plan, flops = build_planner(config, th.device(device))
+    plan(1)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        plan()
+        times.append(time.perf_counter() - start)
+    median = float(np.median(times))
+    return dict(
+        config=asdict(config),
+        matmul_flops_per_plan=flops,
+        times_s=times,
+        median_s=median,
+        flops_median=flops / median,
+        flops_best=flops / min(times),
+    )
+
+
+#: The profiled problem: HALF_CHEETAH's per-step shapes, 5 steps and one iteration (the cost per step
+#: is the same at every step and iteration, so this is where the time of a full plan goes, 42x cheaper).
+PROFILED = replace(HALF_CHEETAH, horizon=5, n_iterations=1)
+
+
+def profile_planner(config: PlannerConfig = PROFILED, device: str = "cpu", rows: int = 15) -> str:
+    """torch.profiler's operator table (sorted by self time) of one plan call."""
+    from torch.profiler import ProfilerActivity, profile
+
+    dev = th.device(device)
+    plan, _ = build_planner(config, dev)
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if dev.type == "cuda" else [])
+    plan()
+    with profile(activities=activities) as prof:
+        plan()
+    sort = "self_cuda_time_total" if dev.type == "cuda" else "self_cpu_time_total"
+    return prof.key_averages().table(sort_by=sort, row_limit=rows)
+
+
+class StepTimer(BaseCallback):
+    """Wall time of every acting step (time between consecutive steps of a rollout; the fits between
+    rollouts are excluded) and the plan time per step from AIF's ``plan/time_ms`` running mean."""
+
+    def __init__(self, skip_steps: int = 0) -> None:
+        super().__init__()
+        self.skip_steps = skip_steps
+        self.step_times: list[float] = []
+        self.plan_ms_total = 0.0
+        self.planned_steps = 0
+        self._last = 0.0
+
+    def _on_rollout_start(self) -> None:
+        self._last = time.perf_counter()
+
+    def _on_step(self) -> bool:
+        t = time.perf_counter()
+        if self.num_timesteps > self.skip_steps:
+            self.step_times.append(t - self._last)
+        if np.asarray(self.locals["dones"]).any():
+            # The logger dumps (and clears) at each episode end; read the episode's mean and count first.
+            key = "plan/time_ms"
+            if key in self.logger.name_to_value and self.num_timesteps > self.skip_steps:
+                self.plan_ms_total += self.logger.name_to_value[key] * self.logger.name_to_count[key]
+                self.planned_steps += self.logger.name_to_count[key]
+        self._last = time.perf_counter()
+        return True
+
+
+def aif_acting(
+    config: PlannerConfig,
+    episodes: int = 4,
+    episode_steps: int = 100,
+    action_repeat: int = 2,
+    device: str = "cpu",
+) -> dict[str, Any]:
+    """Planning share of AIF's acting steps on Half-Cheetah run (one random episode, then planned ones)."""
+    from benchmarks.profiles import TaskSettings
+    from benchmarks.tasks import TASKS, make_env
+    from sb3_aif import AIF
+
+    settings = TaskSettings(episode_steps, action_repeat, episodes + 1)
+    env = make_env(TASKS["half_cheetah_run"], settings)
+    model = AIF(
+        "MlpPolicy",
+        env,
+        objective="feef",
+        preferred_reward=None,
+        ensemble_size=config.ensemble_size,
+        horizon=config.horizon,
+        n_candidates=config.n_candidates,
+        top_k=config.top_k,
+        n_iterations=config.n_iterations,
+        n_particles=config.n_particles,
+        n_epochs=5,  # the fits are not measured; a few epochs keep the run short
+        policy_kwargs=dict(net_arch=list(config.hidden), reward_net_arch=list(config.reward_hidden)),
+        seed=0,
+        device=device,
+    )
+    timer = StepTimer(skip_steps=settings.decisions)  # the first (random) episode is not an acting step
+    model.learn(settings.total_timesteps, callback=timer, log_interval=1)
+    total = float(np.sum(timer.step_times))
+    plan = timer.plan_ms_total / 1e3
+    return dict(
+        config=asdict(config),
+        episode_steps=episode_steps,
+        action_repeat=action_repeat,
+        acting_steps=len(timer.step_times),
+        planned_steps=timer.planned_steps,
+        step_ms=1e3 * total / max(1, len(timer.step_times)),
+        plan_ms=1e3 * plan / max(1, timer.planned_steps),
+        planning_share=plan / total if total else float("nan"),
+    )
+
+
+def sac_steps_per_second(
+    steps: int = 1100, episode_steps: int = 100, action_repeat: int = 2
+) -> dict[str, Any]:
+    """SB3 SAC (defaults: learning_starts 100, one gradient step per env step) on Half-Cheetah run."""
+    from stable_baselines3 import SAC
+
+    from benchmarks.profiles import TaskSettings
+    from benchmarks.tasks import TASKS, make_env
+
+    env = make_env(TASKS["half_cheetah_run"], TaskSettings(episode_steps, action_repeat, 1))
+    model = SAC("MlpPolicy", env, seed=0, device="cpu")
+    marks: dict[str, float] = {}
+
+    class Clock(BaseCallback):
+        # Wall clock from the last random step to the end: env steps and gradient steps together.
+        def _on_step(self) -> bool:
+            if self.num_timesteps == model.learning_starts:
+                marks["start"] = time.perf_counter()
+            return True
+
+    model.learn(steps, callback=Clock())
+    trained = steps - model.learning_starts
+    return dict(training_steps=trained, steps_per_s=trained / (time.perf_counter() - marks["start"]))
+
+
+#: Targets of the issue: planner FLOP/s against peak, planning share of an acting step.
+PEAK_TARGET, SHARE_TARGET = 0.65, 0.90
+
+
+def markdown(result: dict[str, Any]) -> str:
+    """The results as a short markdown page."""
+    act, sac = result["acting"], result["sac"]
+    c, a = result["runs"][0]["planner"]["config"], act["config"]
+    lines = [
+        "# Throughput",
+        "",
+        f"- date: {result['date']}; commit: {result['commit']}",
+        f"- machine: {result['machine']}",
+        f"- device: {result['device']}; load average (1, 5, 15 min) before the run: {result['load_average']}",
+        "",
+        "| torch threads | peak fp32 matmul | planner (median call) | planner / peak (target >= 65%) |",
+        "|---|---|---|---|",
+    ]
+    for run in result["runs"]:
+        peak, plan = run["peak"], run["planner"]
+        lines.append(
+            f"| {run['threads']} | {peak['flops'] / 1e9:.1f} GFLOP/s | "
+            f"{plan['flops_median'] / 1e9:.1f} GFLOP/s "
+            f"({plan['median_s']:.1f} s per plan) | {100 * plan['flops_median'] / peak['flops']:.0f}% "
+            f"(best call {100 * plan['flops_best'] / peak['flops']:.0f}%) |"
+        )
+    lines += [
+        "",
+        f"AIF acting ({act['threads']} threads): planning is {100 * act['planning_share']:.1f}% of the "
+        f"acting-step time (target >= 90%): {act['plan_ms']:.1f} ms planning of {act['step_ms']:.1f} ms per "
+        f"step over {act['acting_steps']} steps.",
+        "",
+        f"SB3 SAC ({sac['threads']} threads): {sac['steps_per_s']:.1f} training steps / s "
+        f"({sac['training_steps']} steps after learning_starts, one gradient step each).",
+        "",
+        f"Peak: th.mm of {result['runs'][0]['peak']['n']}^2 fp32, best of 10. Planner problem: state "
+        f"{c['state_dim']}, action {c['action_dim']}, ensemble {c['ensemble_size']} x {c['hidden']} SiLU, "
+        f"reward model {c['reward_hidden']} ReLU, {c['n_candidates']} candidates, top {c['top_k']}, horizon "
+        f"{c['horizon']}, {c['n_iterations']} iterations, {c['n_particles']} particle; FEEF with "
+        "preferred_reward None (expected reward), KL information gain; untrained models; "
+        f"{result['runs'][0]['planner']['matmul_flops_per_plan'] / 1e9:.0f} GFLOP of matmuls per plan.",
+        "",
+        f"Acting run: Half-Cheetah run, {act['episode_steps']} raw steps x action repeat "
+        f"{act['action_repeat']}, planner: ensemble {a['ensemble_size']} x {a['hidden']}, reward "
+        f"{a['reward_hidden']}, {a['n_candidates']}/{a['top_k']}, horizon {a['horizon']}, "
+        f"{a['n_iterations']} iterations; first episode random, then one fit (5 epochs) per episode; fits "
+        "excluded from the step times.",
+        "",
+    ]
+    for run in result["runs"]:
+        if "profile" in run:
+            lines += [
+                f"## Where a plan's time goes ({run['threads']} threads; torch.profiler, "
+                "horizon 5, 1 iteration)",
+                "",
+                "```",
+                run["profile"],
+                "```",
+                "",
+            ]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.throughput", description=__doc__.split("\n")[0]
+    )
+    parser.add_argument("--device", default="cpu", help="torch device of all measurements but SAC's")
+    parser.add_argument("--acting", choices=("small", "full"), default="small", help="planner of (c)")
+    parser.add_argument("--profile", action="store_true", help="profile the planner even when on target")
+    parser.add_argument("--results-dir", type=Path, default=RESULTS)
+    args = parser.parse_args(argv)
+    cores = os.cpu_count() or 1
+    result: dict[str, Any] = dict(
+        date=now(),
+        commit=commit_info(),
+        machine=machine_info(),
+        device=args.device,
+        load_average=[round(x, 2) for x in os.getloadavg()],
+        runs=[],
+    )
+    # All cores (the measurement asked for), and one thread as a control: on a shared machine extra
+    # threads can cost more than they give.
+    for threads in dict.fromkeys((cores, 1)):
+        th.set_num_threads(threads)
+        run: dict[str, Any] = dict(threads=threads, peak=peak_matmul_flops(device=args.device))
+        run["planner"] = planner_flops(device=args.device)
+        share = run["planner"]["flops_median"] / run["peak"]["flops"]
+        print(
+            f"{threads} threads: peak {run['peak']['flops'] / 1e9:.1f} GFLOP/s, planner "
+            f"{run['planner']['flops_median'] / 1e9:.1f} GFLOP/s = {100 * share:.0f}% of peak",
+            flush=True,
+        )
+        if share < PEAK_TARGET or args.profile:
+            run["profile"] = profile_planner(device=args.device)
+        result["runs"].append(run)
+    th.set_num_threads(cores)
+    acting = HALF_CHEETAH if args.acting == "full" else ACTING_CPU
+    result["acting"] = dict(threads=cores, **aif_acting(acting, device=args.device))
+    print(f"AIF planning share of acting steps: {100 * result['acting']['planning_share']:.1f}%", flush=True)
+    result["sac"] = dict(threads=cores, **sac_steps_per_second())
+    print(f"SAC: {result['sac']['steps_per_s']:.1f} training steps/s", flush=True)
+    args.results_dir.mkdir(parents=True, exist_ok=True)
+    (args.results_dir / "throughput.json").write_text(json.dumps(result, indent=2) + "\n")
+    text = markdown(result)
+    (args.results_dir / "throughput.md").write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,89 @@
+"""Job files: the JSON-lines schema of start, episode and done records, written by real tiny jobs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from gymnasium import spaces
+
+from benchmarks import store
+from benchmarks.jobs import Job, run_job
+from benchmarks.profiles import PROFILES
+from benchmarks.recording import CoverageGrid
+
+JOB_FIELDS = {"suite": str, "task": str, "algorithm": str, "seed": int, "profile": str}
+EPISODE_FIELDS = {
+    **JOB_FIELDS,
+    "episode": int,
+    "env_steps": int,
+    "return": float,
+    "success": bool,
+    "length": int,
+    "wall_time": float,
+    "coverage": float,
+}
+
+
+def check_types(record: dict, fields: dict) -> None:
+    for name, kind in fields.items():
+        assert isinstance(record[name], kind), (name, record[name])
+
+
+def test_records_of_aif_and_sac_jobs(results_dir: Path) -> None:
+    settings = PROFILES["test"].settings("mountain_car")
+    for algorithm in ("aif", "sac"):
+        job = Job("quick", "mountain_car", algorithm, 0, "test")
+        outcome = run_job(job, results_dir, threads=1)
+        assert outcome.status == "finished", outcome.error
+        path = results_dir / "quick" / "test" / "mountain_car" / algorithm / "seed0.jsonl"
+        assert job.path(results_dir) == path
+        records = store.read_records(path)
+        start, episodes, done = records[0], records[1:-1], records[-1]
+        assert [start["type"], done["type"]] == ["start", "done"]
+        assert {r["type"] for r in episodes} == {"episode"}
+        check_types(start, JOB_FIELDS)
+        assert start["episode_steps"] == settings.episode_steps
+        assert start["action_repeat"] == settings.action_repeat
+        assert start["total_timesteps"] == settings.total_timesteps
+        assert {"machine", "commit", "hyperparameters", "started_at"} <= set(start)
+        for r in episodes:
+            check_types(r, EPISODE_FIELDS)
+            assert 1 <= r["length"] <= settings.decisions
+            assert 0.0 <= r["coverage"] <= 1.0
+        assert [r["episode"] for r in episodes] == list(range(1, len(episodes) + 1))
+        steps = [r["env_steps"] for r in episodes]
+        assert steps == list(np.cumsum([r["length"] for r in episodes]))
+        assert steps[-1] <= settings.total_timesteps
+        coverage = [r["coverage"] for r in episodes]
+        assert coverage == sorted(coverage) and coverage[-1] > coverage[0]
+        assert done["episodes"] == len(episodes) and done["env_steps"] == settings.total_timesteps
+        planned = [r for r in episodes if "plan_time_ms" in r]
+        if algorithm == "aif":
+            # Episode 1 is random; every later one is planned and carries the planner's statistics.
+            assert "plan_time_ms" not in episodes[0] and len(planned) == len(episodes) - 1
+            assert all(r["plan_time_ms"] > 0 and "model_nll" in r for r in planned)
+        else:
+            assert not planned
+        # A finished job is skipped, its file untouched.
+        before = path.read_bytes()
+        assert run_job(job, results_dir, threads=1).status == "skipped"
+        assert path.read_bytes() == before
+
+
+def test_coverage_grid_counts_cells() -> None:
+    grid = CoverageGrid(
+        spaces.Box(np.array([0.0, -1.0], np.float32), np.array([1.0, 1.0], np.float32)), dims=(0, 1), bins=4
+    )
+    grid.update(np.array([[0.1, -0.9], [0.12, -0.95], [0.99, 0.99], [5.0, 5.0]]))  # the last is clipped
+    assert grid.share == 2 / 16
+    grid.update(np.array([[0.5, 0.0]]))
+    assert grid.share == 3 / 16
+
+
+def test_truncated_last_line_is_dropped(tmp_path: Path) -> None:
+    path = tmp_path / "seed0.jsonl"
+    path.write_text('{"type": "start"}\n{"type": "episode", "episode": 1}\n{"type": "epi')
+    assert [r["type"] for r in store.read_records(path)] == ["start", "episode"]
+    assert store.job_status(path) == "partial"
+    assert store.set_aside(path).name == "seed0.jsonl.partial-1" and not path.exists()
