@@ -1,0 +1,484 @@
+"""CHI: control as hybrid inference (thesis §6.2) as a Stable-Baselines3 SAC whose actions are planned."""
+
+from __future__ import annotations
+
+import time
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule, TrainFrequencyUnit
+
+from aif_core import Objective, RewardFn, check_finite, fit_ensemble, fit_reward
+from sb3_aif.aif.aif import check_spaces
+from sb3_aif.chi.policies import CHIPolicy, MlpPolicy
+
+SelfCHI = TypeVar("SelfCHI", bound="CHI")
+
+#: Constructor arguments that configure the policy; given through ``policy_kwargs`` they would be overwritten.
+_POLICY_ARGUMENTS = (
+    "ensemble_size",
+    "objective",
+    "horizon",
+    "n_candidates",
+    "n_iterations",
+    "n_particles",
+    "kappa",
+    "beta",
+    "momentum",
+    "kl_tol",
+    "std_tol",
+    "reward_fn",
+)
+#: ``policy_kwargs`` of the model part, dropped when exporting to a plain SAC.
+_MODEL_POLICY_KWARGS = (*_POLICY_ARGUMENTS, "model_net_arch", "reward_net_arch", "model_activation_fn")
+
+
+class CHI(SAC):
+    """Control as hybrid inference (Tschantz 2022, §6.2): SAC is amortised inference, a model-based
+    mirror-descent planner is iterative inference, and the first sets the initial conditions of the second.
+
+    Acting (Algorithm 3): the SAC actor is rolled through the learned ensemble from the current state for
+    H steps (eq. 6.25); the mean and spread of its squashed Gaussian at every imagined state (moment-matched,
+    :mod:`aif_core.priors`) initialise the planner's diagonal Gaussian over the sequence; up to
+    ``n_iterations`` mirror-descent refits (eq. 6.22, weights exp(R_k / beta) q(a_k)^-kappa in log space)
+    follow, and the first mean action is executed. Early stopping (``kl_tol``, ``std_tol``) is described in
+    :class:`sb3_aif.chi.policies.CHIPolicy`.
+
+    Learning: SAC learns from the real transitions in the replay buffer exactly as SB3's SAC does (its
+    ``train`` runs unchanged). The ensemble and the reward model are fitted by ``aif_core.training`` on the
+    same buffer, all of it, after SAC's updates in ``train`` whenever ``model_train_freq`` has elapsed (and
+    at the first call). Actions are uniformly random until ``learning_starts`` and until the first model fit,
+    then planned.
+
+    Every argument of SB3's ``SAC`` keeps SAC's meaning, default and position; ``learning_rate`` and
+    ``batch_size`` are SAC's, the model's are ``model_learning_rate`` and ``model_batch_size``.
+    ``CHI("MlpPolicy", env)``, the shorthand ``CHI(env)`` and env ids work.
+
+    :param policy: "MlpPolicy" or a :class:`CHIPolicy` subclass; an env or env id here is the shorthand.
+    :param env: the environment (Box actions with finite bounds, flat Box observations), or its id.
+    :param learning_rate: SAC's learning rate, or a schedule.
+    :param buffer_size: replay buffer size.
+    :param learning_starts: steps of uniformly random actions before SAC (and the models) learn.
+    :param batch_size: SAC's minibatch size.
+    :param tau: SAC's soft target update coefficient.
+    :param gamma: SAC's discount factor.
+    :param train_freq: SAC's update frequency: an int of steps or a ``(n, "step" | "episode")`` tuple.
+    :param gradient_steps: SAC's gradient steps per update (-1: as many as steps collected). With 0, SAC's
+        ``train`` is never called, so neither are the model fits.
+    :param action_noise: optional SB3 action noise added to the executed (planned) actions.
+    :param replay_buffer_class: SAC's replay buffer class (None: chosen by SB3).
+    :param replay_buffer_kwargs: its keyword arguments.
+    :param optimize_memory_usage: SB3's memory-efficient buffer; its episode-end rows, whose next state is
+        not stored, are left out of the model fits.
+    :param n_steps: SAC's n-step returns (the model is always fitted on one-step transitions).
+    :param ent_coef: SAC's entropy coefficient, "auto" to learn it.
+    :param target_update_interval: SAC's target update interval.
+    :param target_entropy: SAC's target entropy.
+    :param use_sde: gSDE for SAC's actor; the planner's spread is then the state-dependent std.
+    :param sde_sample_freq: SAC's gSDE noise resampling frequency.
+    :param use_sde_at_warmup: SAC's gSDE during warm-up (then the actor acts until the first model fit).
+    :param stats_window_size: episodes averaged in the rollout logs.
+    :param tensorboard_log: tensorboard log folder, or None.
+    :param policy_kwargs: SAC's policy arguments (``net_arch``, ``activation_fn``, ``log_std_init``, ...) and
+        the model's: ``model_net_arch`` (ensemble hidden sizes, default [200, 200, 200]),
+        ``reward_net_arch`` (default [200, 200]), ``model_activation_fn`` (default SiLU).
+    :param verbose: 0 silent, 1 info, 2 debug.
+    :param seed: seed of Python, NumPy and torch (planning draws from torch's generator).
+    :param device: torch device, "auto" picks CUDA where available.
+    :param objective: the planner's score: "reward" (default; the expected return R_k, eq. 6.23),
+        "feef" / "efe" (with ``info_weight > 0`` the information gain is added, making CHI an
+        active-inference agent too), "variance" or "info"; see :class:`aif_core.Objective`.
+    :param info_weight: weight of the information gain (or, for "variance", of the output variance).
+    :param extrinsic_weight: weight of the extrinsic term.
+    :param preferred_reward: mean of the preference prior for "feef"/"efe", or None for the expected reward.
+    :param preferred_reward_std: standard deviation of the preference prior.
+    :param ig_estimator: "kl" (default), "bhattacharyya" or "knn"; see :mod:`aif_core.objectives`.
+    :param ensemble_size: members of the transition ensemble.
+    :param horizon: planning horizon H.
+    :param n_candidates: sequences K per iteration.
+    :param n_iterations: most mirror-descent iterations I per step.
+    :param n_particles: trajectory samples P per sequence.
+    :param kappa: entropy weight kappa of eq. 6.22 (0: MPPI).
+    :param beta: inverse step size beta of eq. 6.22 (> 0): weights exp(R_k / beta).
+    :param momentum: share of the previous mean and std kept at each refit.
+    :param kl_tol: stop iterating once KL(q_i || q_{i-1}) per dimension is below this; None: never. Keep it
+        well above the sampling floor 1 / n_candidates (e.g. 5 / n_candidates).
+    :param std_tol: skip iterating where the mean amortised spread is below this; None: never.
+    :param n_epochs: model training epochs per fit (thesis: 100).
+    :param model_learning_rate: Adam learning rate of the model fits (thesis: 1e-3), or a schedule.
+    :param model_batch_size: minibatch size of the model fits.
+    :param holdout_ratio: share of the data held out to keep each member's best epoch; 0 trains for exactly
+        ``n_epochs``.
+    :param cold_start: re-initialise the models before every fit (thesis §3.4.6).
+    :param model_train_freq: how often the models are refitted: ``(1, "episode")`` (default, as the thesis'
+        model-based agents), an int of steps, or ``(n, "step" | "episode")``; episodes of all envs count.
+    :param reward_fn: a known reward ``fn(s, a, s_next) -> r`` on torch tensors in place of the learned
+        reward model, or None.
+    :param _init_setup_model: build the networks at construction (SB3 convention).
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy: CHIPolicy
+
+    def __init__(
+        self,
+        policy: str | type[CHIPolicy] | GymEnv = "MlpPolicy",
+        env: GymEnv | str | None = None,
+        learning_rate: float | Schedule = 3e-4,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 100,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        ent_coef: str | float = "auto",
+        target_update_interval: int = 1,
+        target_entropy: str | float = "auto",
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        use_sde_at_warmup: bool = False,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        objective: str = "reward",
+        info_weight: float = 1.0,
+        extrinsic_weight: float = 1.0,
+        preferred_reward: float | None = None,
+        preferred_reward_std: float = 1.0,
+        ig_estimator: str = "kl",
+        ensemble_size: int = 5,
+        horizon: int = 30,
+        n_candidates: int = 700,
+        n_iterations: int = 7,
+        n_particles: int = 1,
+        kappa: float = 0.0,
+        beta: float = 1.0,
+        momentum: float = 0.0,
+        kl_tol: float | None = None,
+        std_tol: float | None = None,
+        n_epochs: int = 100,
+        model_learning_rate: float | Schedule = 1e-3,
+        model_batch_size: int = 256,
+        holdout_ratio: float = 0.0,
+        cold_start: bool = True,
+        model_train_freq: int | tuple[int, str] = (1, "episode"),
+        reward_fn: RewardFn | None = None,
+        _init_setup_model: bool = True,
+    ) -> None:
+        if (
+            env is None
+            and not isinstance(policy, type)
+            and not (isinstance(policy, str) and policy in self.policy_aliases)
+        ):
+            policy, env = "MlpPolicy", policy
+        if env is None and _init_setup_model:
+            raise ValueError(f"{type(self).__name__} needs an environment: ('MlpPolicy', env) or (env)")
+        if env is not None:
+            # Checked before SB3 wraps the env, whose own errors for these spaces point elsewhere.
+            env = maybe_make_env(env, verbose)
+            check_spaces(env.observation_space, env.action_space, type(self).__name__)
+        clash = sorted(set(policy_kwargs or {}) & set(_POLICY_ARGUMENTS))
+        if clash:
+            raise ValueError(f"pass {clash} as CHI arguments, not in policy_kwargs")
+        self.objective_config = Objective(
+            objective, info_weight, extrinsic_weight, preferred_reward, preferred_reward_std, ig_estimator
+        )
+        if not self.objective_config.plans:
+            raise ValueError("CHI plans every action: the 'random' objective is not available")
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            tau,
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise,
+            replay_buffer_class,
+            replay_buffer_kwargs,
+            optimize_memory_usage,
+            n_steps,
+            ent_coef,
+            target_update_interval,
+            target_entropy,
+            use_sde,
+            sde_sample_freq,
+            use_sde_at_warmup,
+            stats_window_size,
+            tensorboard_log,
+            # A copy: the model arguments are added to it in _setup_model, not to the caller's dict.
+            dict(policy_kwargs or {}),
+            verbose,
+            seed,
+            device,
+            _init_setup_model=False,
+        )
+        self.ensemble_size = ensemble_size
+        self.horizon = horizon
+        self.n_candidates = n_candidates
+        self.n_iterations = n_iterations
+        self.n_particles = n_particles
+        self.kappa = kappa
+        self.beta = beta
+        self.momentum = momentum
+        self.kl_tol = kl_tol
+        self.std_tol = std_tol
+        self.n_epochs = n_epochs
+        self.model_learning_rate = model_learning_rate
+        self.model_batch_size = model_batch_size
+        self.holdout_ratio = holdout_ratio
+        self.cold_start = cold_start
+        self.model_train_freq = self._check_model_train_freq(model_train_freq)
+        self.reward_fn = reward_fn
+        # Step and episode counts at the last model fit, for model_train_freq.
+        self._model_fit_timestep = 0
+        self._model_fit_episode = 0
+        if _init_setup_model:
+            self._setup_model()
+
+    @staticmethod
+    def _check_model_train_freq(freq: int | tuple[int, str]) -> tuple[int, str]:
+        """``model_train_freq`` as a plain ``(n, unit)`` tuple (picklable, unlike SB3's TrainFreq)."""
+        n, unit = (freq, "step") if not isinstance(freq, tuple) else freq
+        if unit not in {u.value for u in TrainFrequencyUnit}:
+            raise ValueError(f"the unit of model_train_freq must be 'step' or 'episode', got {unit!r}")
+        if not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"the frequency of model_train_freq must be an integer >= 1, got {n!r}")
+        return int(n), unit
+
+    def _setup_model(self) -> None:
+        self.policy_kwargs.update(
+            ensemble_size=self.ensemble_size,
+            objective=self.objective_config,
+            horizon=self.horizon,
+            n_candidates=self.n_candidates,
+            n_iterations=self.n_iterations,
+            n_particles=self.n_particles,
+            kappa=self.kappa,
+            beta=self.beta,
+            momentum=self.momentum,
+            kl_tol=self.kl_tol,
+            std_tol=self.std_tol,
+            reward_fn=self.reward_fn,
+        )
+        super()._setup_model()
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "reward_fn"]
+
+    @property
+    def n_model_fits(self) -> int:
+        """Model fits so far (kept with the policy's weights); actions are random until the first."""
+        return int(self.policy.n_model_fits)
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        if reset_num_timesteps:
+            # SB3 restarts its step and episode counters; model_train_freq counts from there.
+            self._model_fit_timestep = self._model_fit_episode = 0
+        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        # Random warm-up also lasts until the models have been fitted once (when actions are planned).
+        if self.n_model_fits == 0 and self.policy.use_planner:
+            learning_starts = max(learning_starts, self.num_timesteps + 1)
+        self.policy.last_plan = {}
+        action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
+        for key, value in self.policy.last_plan.items():
+            self.logger.record_mean(f"plan/{key}", value)
+        return action, buffer_action
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray,
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        for name, value in (("observation", new_obs), ("reward", reward)):
+            bad = ~np.isfinite(np.asarray(value, dtype=np.float64)).reshape(len(dones), -1).all(-1)
+            if bad.any():
+                envs = np.flatnonzero(bad).tolist()
+                raise ValueError(f"non-finite {name} from env index {envs} at step {self.num_timesteps}")
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+
+    def _transitions(self) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+        """All stored one-step (s_t, a_t, s_{t+1}, r_t), aligned row by row, as tensors on the model's device,
+        in the observation and reward scale the policy sees (VecNormalize's, when the env has one)."""
+        buffer = self.replay_buffer
+        assert buffer is not None, "no replay buffer"
+        n = buffer.buffer_size if buffer.full else buffer.pos
+        obs = buffer.observations[:n]
+        valid = np.ones(obs.shape[:2], dtype=bool)
+        if buffer.optimize_memory_usage:
+            # The next state is the next row's state; at an episode end that row holds the reset state, and
+            # in a full buffer row ``pos`` lost its state to the newest row's next state.
+            next_obs = buffer.observations[(np.arange(n) + 1) % buffer.buffer_size]
+            valid &= buffer.dones[:n] == 0
+            if buffer.full:
+                valid[buffer.pos] = False
+        else:
+            next_obs = buffer.next_observations[:n]
+        rewards = buffer.rewards[:n]
+        if self._vec_normalize_env is not None:
+            obs = self._vec_normalize_env.normalize_obs(obs)
+            next_obs = self._vec_normalize_env.normalize_obs(next_obs)
+            rewards = self._vec_normalize_env.normalize_reward(rewards)
+
+        def rows(array: np.ndarray) -> th.Tensor:
+            return th.as_tensor(np.asarray(array)[valid], dtype=th.float32, device=self.device)
+
+        return rows(obs), rows(buffer.actions[:n]), rows(next_obs), rows(rewards)
+
+    def _model_fit_due(self) -> bool:
+        if self.n_model_fits == 0:
+            return True
+        n, unit = self.model_train_freq
+        if unit == TrainFrequencyUnit.EPISODE.value:
+            return self._episode_num - self._model_fit_episode >= n
+        return self.num_timesteps - self._model_fit_timestep >= n
+
+    def fit_models(self) -> None:
+        """Fit the ensemble and the reward model on the whole replay buffer (``aif_core.training``)."""
+        start = time.perf_counter()
+        if not hasattr(self, "_logger"):
+            # Called before learn(), which sets up SB3's logger: record into a silent one meanwhile.
+            self._logger = Logger(folder=None, output_formats=[])
+        states, actions, next_states, rewards = self._transitions()
+        check_finite("replay buffer", states, actions, next_states, rewards)
+        lr = self.model_learning_rate
+        lr = lr(self._current_progress_remaining) if callable(lr) else lr
+        fit = dict(n_epochs=self.n_epochs, batch_size=self.model_batch_size, learning_rate=lr)
+        fit.update(holdout_ratio=self.holdout_ratio, cold_start=self.cold_start)
+        dynamics = fit_ensemble(self.policy.ensemble, states, actions, next_states, **fit)
+        self.logger.record("train/model_nll", dynamics.train_loss)
+        if dynamics.holdout_loss is not None:
+            self.logger.record("train/model_holdout_nll", dynamics.holdout_loss)
+        if self.policy.reward_model is not None:
+            reward = fit_reward(self.policy.reward_model, states, actions, rewards, **fit)
+            self.logger.record("train/reward_loss", reward.train_loss)
+        self.policy.n_model_fits += 1
+        self._model_fit_timestep, self._model_fit_episode = self.num_timesteps, self._episode_num
+        self.logger.record("train/n_model_fits", self.n_model_fits)
+        self.logger.record("train/n_transitions", states.shape[0])
+        self.logger.record("train/model_fit_s", time.perf_counter() - start)
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        """SAC's gradient updates (unchanged), then a model fit when ``model_train_freq`` has elapsed."""
+        super().train(gradient_steps, batch_size)
+        if self._model_fit_due():
+            self.fit_models()
+
+    def predict_amortised(
+        self,
+        observation: np.ndarray,
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """Act with SAC's actor alone (amortised inference, no model or planning), as ``SAC.predict``."""
+        return self.policy.predict_amortised(observation, state, episode_start, deterministic)
+
+    def to_sac(self, path: str | None = None) -> SAC:
+        """Export the amortised part as a plain SB3 ``SAC``: the same actor, critics, target critics,
+        optimiser states and entropy coefficient, no model. It shares this model's replay buffer and has
+        no env (``sac.set_env(env)`` before ``sac.learn``); ``SAC.load(path)`` loads the saved file.
+
+        :param path: where to save it with ``SAC.save``, or None.
+        :return: the SAC model.
+        """
+        sac_kwargs = {k: v for k, v in self.policy_kwargs.items() if k not in _MODEL_POLICY_KWARGS}
+        sac = SAC(
+            "MlpPolicy",
+            None,  # type: ignore[arg-type]
+            learning_rate=self.learning_rate,
+            buffer_size=self.buffer_size,
+            learning_starts=self.learning_starts,
+            batch_size=self.batch_size,
+            tau=self.tau,
+            gamma=self.gamma,
+            train_freq=self.train_freq,
+            gradient_steps=self.gradient_steps,
+            action_noise=self.action_noise,
+            replay_buffer_class=self.replay_buffer_class,
+            replay_buffer_kwargs=self.replay_buffer_kwargs,
+            optimize_memory_usage=self.optimize_memory_usage,
+            n_steps=self.n_steps,
+            ent_coef=self.ent_coef,
+            target_update_interval=self.target_update_interval,
+            target_entropy=self.target_entropy,  # a float by now: SAC would read "auto" from the env
+            use_sde=self.use_sde,
+            sde_sample_freq=self.sde_sample_freq,
+            use_sde_at_warmup=self.use_sde_at_warmup,
+            stats_window_size=self._stats_window_size,
+            tensorboard_log=self.tensorboard_log,
+            policy_kwargs=sac_kwargs,
+            verbose=self.verbose,
+            seed=None,  # a seed would reseed the global generators in _setup_model
+            device=self.device,
+            _init_setup_model=False,
+        )
+        sac.observation_space, sac.action_space = self.observation_space, self.action_space
+        sac.n_envs = self.n_envs
+        sac.replay_buffer = self.replay_buffer
+        sac._setup_model()
+        sac.seed = self.seed
+        own = self.policy.state_dict()
+        sac.policy.load_state_dict({key: own[key] for key in sac.policy.state_dict()})
+        sac.actor.optimizer.load_state_dict(self.actor.optimizer.state_dict())
+        sac.critic.optimizer.load_state_dict(self.critic.optimizer.state_dict())
+        if self.ent_coef_optimizer is not None:
+            assert self.log_ent_coef is not None and sac.log_ent_coef is not None
+            assert sac.ent_coef_optimizer is not None
+            with th.no_grad():
+                sac.log_ent_coef.copy_(self.log_ent_coef)
+            sac.ent_coef_optimizer.load_state_dict(self.ent_coef_optimizer.state_dict())
+        else:
+            sac.ent_coef_tensor = self.ent_coef_tensor.clone()
+        sac.num_timesteps, sac._n_updates = self.num_timesteps, self._n_updates
+        if path is not None:
+            sac.save(path)
+        return sac
+
+    def learn(
+        self: SelfCHI,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "CHI",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfCHI:
+        return super().learn(
+            total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar
+        )

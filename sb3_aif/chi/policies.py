@@ -1,0 +1,325 @@
+"""Policy of control as hybrid inference: SAC's actor and critics plus the learned model and the planner.
+
+Data flow of one planned step (thesis §6.2.3, Algorithm 3): observation -> the SAC actor is rolled through
+the ensemble for H steps (amortised inference, eq. 6.25) -> its squashed Gaussians, moment-matched, are the
+planner's initial q(a_{t:T}) -> mirror-descent refits over sequences scored through the model (iterative
+inference, eq. 6.22) -> first mean action.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from stable_baselines3.sac.policies import SACPolicy
+from torch import nn
+
+from aif_core import GaussianEnsemble, Objective, PlanResult, RewardFn, RewardModel, SequencePlanner
+from aif_core import score_sequences as core_score_sequences
+from aif_core.priors import amortised_prior
+from aif_core.rollout import SequenceScores
+from sb3_aif.aif.policies import DETERMINISTIC_SEED
+
+
+class CHIPolicy(SACPolicy):
+    """SAC's policy (actor and critics, unchanged) holding a probabilistic ensemble, a reward model and a
+    mirror-descent planner initialised by the actor (control as hybrid inference, thesis §6.2.3).
+
+    ``predict`` plans once the models have been fitted (before that it acts with the actor alone):
+
+    - ``deterministic=False`` (used while learning) draws the planner's candidates from torch's global
+      generator, which SB3 seeds;
+    - ``deterministic=True`` draws them from a fixed-seed generator, so the action is a function of the
+      observation and the weights alone, also after save/load.
+
+    The amortised prior itself is deterministic: the actor's mean action is propagated through the mean of
+    the ensemble's mixture prediction (:func:`aif_core.priors.amortised_prior`). Set ``use_planner=False``
+    (or call :meth:`predict_amortised`) to act with SAC's actor alone, exactly as SB3's SAC would.
+
+    Adaptive compute (§6.2.6), both rules off by default (the thesis always runs ``n_iterations``):
+
+    - ``kl_tol``: stop iterating once KL(q_i || q_{i-1}) per action dimension is below ``kl_tol`` for every
+      state (:class:`aif_core.SequencePlanner`). A mirror-descent step is small when the candidates'
+      returns differ little on the scale of beta: when the prior is narrow or already where the model's
+      optimum is. So this rule spends fewer iterations as SAC becomes confident and right. Even with
+      uniform weights a step has a sampling floor of about 1 / n_candidates per dimension: choose
+      ``kl_tol`` well above it (e.g. 5 / n_candidates).
+    - ``std_tol``: skip iterative inference (0 iterations, the prior's mean is executed) for every state
+      whose amortised spread, averaged over the H x A prior, is below ``std_tol``: the thesis' suggestion
+      of a threshold on the standard deviation.
+
+    :param observation_space: 1-D Box of states.
+    :param action_space: bounded Box; actor, model and planner work in SB3's scaled space [-1, 1]^A.
+    :param lr_schedule: SAC's learning-rate schedule (the models are fitted by ``aif_core.training``).
+    :param net_arch: SAC's actor and critic hidden sizes (SB3's meaning; default [256, 256]).
+    :param activation_fn: SAC's activation.
+    :param use_sde: gSDE for SAC's actor; the planner reads its state-dependent std (:meth:`policy_moments`).
+    :param log_std_init: SAC's initial log std under gSDE.
+    :param use_expln: SAC's ``expln`` under gSDE.
+    :param clip_mean: SAC's clip of the actor mean under gSDE.
+    :param features_extractor_class: SAC's features extractor (the model reads the raw state vector).
+    :param features_extractor_kwargs: its keyword arguments.
+    :param normalize_images: SB3's image normalisation (image observations are rejected by CHI).
+    :param optimizer_class: SAC's optimizer class.
+    :param optimizer_kwargs: its keyword arguments.
+    :param n_critics: SAC's number of critics.
+    :param share_features_extractor: SAC's sharing of the features extractor.
+    :param model_net_arch: hidden sizes of every ensemble member (thesis: 400; default three of 200).
+    :param reward_net_arch: hidden sizes of the reward model (thesis: two of 400; default two of 200).
+    :param model_activation_fn: ensemble activation (thesis: swish/SiLU); the reward model uses ReLU.
+    :param ensemble_size: members E of the ensemble (particles of p(lambda | D), §6.2.3).
+    :param objective: the score of a sequence, an :class:`aif_core.Objective`; default ``"reward"``, the
+        expected return R_k, so that the mirror-descent weights are exp(R_k / beta) (eq. 6.22-6.23 with
+        p(O | s, a) = exp(r)). ``"feef"``/``"efe"`` with ``info_weight > 0`` add the information gain.
+    :param horizon: planning horizon H (T = t + H).
+    :param n_candidates: sequences K sampled per iteration (eq. 6.21).
+    :param n_iterations: most mirror-descent iterations I per step.
+    :param n_particles: trajectory samples P per sequence in the expectation of eq. 6.23.
+    :param kappa: mirror descent's entropy weight kappa (eq. 6.22); 0 gives MPPI.
+    :param beta: mirror descent's inverse step size beta (eq. 6.22), > 0.
+    :param momentum: share of the previous mean and std kept at each refit.
+    :param kl_tol: early stop on the KL between successive iterates (see above), or None.
+    :param std_tol: skip planning where the amortised spread is below this (see above), or None.
+    :param reward_fn: known reward ``fn(s, a, s_next)`` in place of the learned reward model, or None.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        use_sde: bool = False,
+        log_std_init: float = -3,
+        use_expln: bool = False,
+        clip_mean: float = 2.0,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 2,
+        share_features_extractor: bool = False,
+        model_net_arch: list[int] | None = None,
+        reward_net_arch: list[int] | None = None,
+        model_activation_fn: type[nn.Module] = nn.SiLU,
+        ensemble_size: int = 5,
+        objective: Objective | None = None,
+        horizon: int = 30,
+        n_candidates: int = 700,
+        n_iterations: int = 7,
+        n_particles: int = 1,
+        kappa: float = 0.0,
+        beta: float = 1.0,
+        momentum: float = 0.0,
+        kl_tol: float | None = None,
+        std_tol: float | None = None,
+        reward_fn: RewardFn | None = None,
+    ) -> None:
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch,
+            activation_fn,
+            use_sde,
+            log_std_init,
+            use_expln,
+            clip_mean,
+            features_extractor_class,
+            features_extractor_kwargs,
+            normalize_images,
+            optimizer_class,
+            optimizer_kwargs,
+            n_critics,
+            share_features_extractor,
+        )
+        if n_particles < 1:
+            raise ValueError(f"n_particles must be >= 1, got {n_particles}")
+        for name, tol in (("kl_tol", kl_tol), ("std_tol", std_tol)):
+            if tol is not None and not tol > 0:
+                raise ValueError(f"{name} must be > 0 or None, got {tol}")
+        self.model_net_arch = [200, 200, 200] if model_net_arch is None else list(model_net_arch)
+        self.reward_net_arch = [200, 200] if reward_net_arch is None else list(reward_net_arch)
+        self.model_activation_fn = model_activation_fn
+        self.ensemble_size = ensemble_size
+        self.objective = Objective("reward") if objective is None else objective
+        if not self.objective.plans:
+            raise ValueError("CHI plans every action: the 'random' objective is not available")
+        self.n_particles = n_particles
+        self.std_tol = std_tol
+        self.reward_fn = reward_fn
+        state_dim, action_dim = observation_space.shape[0], action_space.shape[0]
+        self.ensemble = GaussianEnsemble(
+            state_dim, action_dim, ensemble_size, self.model_net_arch, model_activation_fn
+        )
+        self.reward_model = (
+            None if reward_fn is not None else RewardModel(state_dim, action_dim, self.reward_net_arch)
+        )
+        self.planner = SequencePlanner(
+            action_dim,
+            horizon,
+            n_candidates,
+            n_iterations,
+            "mirror",
+            kappa=kappa,
+            beta=beta,
+            momentum=momentum,
+            kl_tol=kl_tol,
+        )
+        # A buffer, so that it is saved with the weights: predict plans only once the models were fitted.
+        self.register_buffer("n_model_fits", th.zeros((), dtype=th.long))
+        #: Plan with the model (True) or act with SAC's actor alone (False).
+        self.use_planner = True
+        #: Statistics of the last plan, for logging: iterations, amortised_std, kl_init_final, time_ms, ...
+        self.last_plan: dict[str, float] = {}
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        planner = self.planner
+        data.update(
+            share_features_extractor=self.share_features_extractor,
+            model_net_arch=self.model_net_arch,
+            reward_net_arch=self.reward_net_arch,
+            model_activation_fn=self.model_activation_fn,
+            ensemble_size=self.ensemble_size,
+            objective=self.objective,
+            horizon=planner.horizon,
+            n_candidates=planner.n_candidates,
+            n_iterations=planner.n_iterations,
+            n_particles=self.n_particles,
+            kappa=planner.kappa,
+            beta=planner.beta,
+            momentum=planner.momentum,
+            kl_tol=planner.kl_tol,
+            std_tol=self.std_tol,
+            reward_fn=self.reward_fn,
+        )
+        return data
+
+    @property
+    def reward(self) -> RewardFn:
+        """The reward function used in imagination: the user's, or the learned model's mean."""
+        return self.reward_fn if self.reward_fn is not None else self.reward_model
+
+    @property
+    def plans(self) -> bool:
+        """Whether ``predict`` plans: the planner is on and the models have been fitted."""
+        return self.use_planner and int(self.n_model_fits) > 0
+
+    @th.no_grad()
+    def policy_moments(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Mean and std of the actor's pre-squash Gaussian at (B, S) states, each (B, A).
+
+        Read from the actor's own distribution object, so under gSDE the std is the state-dependent
+        sqrt(latent^2 @ std^2 + eps) SB3 samples with (the marginal over the exploration matrix), and
+        without gSDE it is exp(log_std) with SAC's clamp.
+        """
+        mean, log_std, kwargs = self.actor.get_action_dist_params(states)
+        gaussian = self.actor.action_dist.proba_distribution(mean, log_std, **kwargs).distribution
+        return gaussian.mean, gaussian.stddev
+
+    def amortised_prior(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Initial q(a_{t:T}) of the planner, each (B, H, A): the actor rolled through the ensemble (6.25)."""
+        return amortised_prior(self.ensemble, self.policy_moments, states, self.planner.horizon)
+
+    def score_sequences(
+        self, states: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None
+    ) -> SequenceScores:
+        """Score (B, N, H, A) scaled action sequences from (B, S) states with this policy's models."""
+        return core_score_sequences(
+            self.ensemble, self.reward, self.objective, states, actions, self.n_particles, generator
+        )
+
+    def planned_mask(self, init_std: th.Tensor) -> th.Tensor:
+        """(B,) which states are planned: all, or with ``std_tol`` those whose mean amortised spread is not
+        below it."""
+        if self.std_tol is None:
+            return th.ones(init_std.shape[0], dtype=th.bool, device=init_std.device)
+        return init_std.mean((1, 2)) >= self.std_tol
+
+    @th.no_grad()
+    def iterate(
+        self,
+        states: th.Tensor,
+        init_mean: th.Tensor,
+        init_std: th.Tensor,
+        generator: th.Generator | None = None,
+    ) -> PlanResult:
+        """Iterative inference from a given initial q (eq. 6.22), skipping states below ``std_tol``.
+
+        :param states: (B, S) current states.
+        :param init_mean: (B, H, A) initial mean, e.g. from :meth:`amortised_prior`.
+        :param init_std: (B, H, A) initial spread.
+        :param generator: random generator of the candidate draws (default: torch's global one).
+        :return: the final q for every state; ``n_iterations`` is 0 when every state was skipped, and
+            skipped states keep their initial q, a KL of 0 and a best score of NaN.
+        """
+        n_batch = states.shape[0]
+        planned = self.planned_mask(init_std)
+        mean, std = init_mean.clone(), init_std.clone()
+        kl = th.zeros(n_batch, device=states.device)
+        best = th.full((n_batch,), math.nan, device=states.device)
+        if not planned.any():
+            return PlanResult(mean, std, 0, kl, best)
+        index = planned.nonzero().squeeze(1)
+        sub_states = states[index]
+
+        def score(actions: th.Tensor) -> th.Tensor:
+            return self.score_sequences(sub_states, actions, generator).score
+
+        result = self.planner.plan(score, init_mean[index], init_std[index], generator)
+        mean[index], std[index], kl[index], best[index] = (
+            result.mean,
+            result.std,
+            result.kl_init_final,
+            result.best_score,
+        )
+        return PlanResult(mean, std, result.n_iterations, kl, best)
+
+    @th.no_grad()
+    def plan(self, states: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        """First mean action, in [-1, 1]^A, of the CHI plan for each of the (B, S) states (Algorithm 3)."""
+        start = time.perf_counter()
+        generator = None
+        if deterministic:
+            generator = th.Generator(device=states.device).manual_seed(DETERMINISTIC_SEED)
+        prior_mean, prior_std = self.amortised_prior(states)
+        result = self.iterate(states, prior_mean, prior_std, generator)
+        self.last_plan = {
+            "iterations": float(result.n_iterations),
+            "amortised_std": prior_std.mean().item(),
+            "kl_init_final": result.kl_init_final.mean().item(),
+            "time_ms": 1e3 * (time.perf_counter() - start),
+            "planned_share": self.planned_mask(prior_std).float().mean().item(),
+        }
+        return result.mean[:, 0]
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        if not self.plans:
+            return self.actor(observation, deterministic)
+        return self.plan(observation.float(), deterministic)
+
+    def predict_amortised(
+        self,
+        observation: np.ndarray,
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """``predict`` with SAC's actor alone (no model, no planning), as SB3's SAC acts."""
+        use_planner, self.use_planner = self.use_planner, False
+        try:
+            return self.predict(observation, state, episode_start, deterministic)
+        finally:
+            self.use_planner = use_planner
+
+
+MlpPolicy = CHIPolicy

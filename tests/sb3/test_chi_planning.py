@@ -1,0 +1,279 @@
+"""CHI's hybrid inference: the amortised prior, the planner it initialises, early stopping, gSDE, learning."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
+
+import sb3_aif  # noqa: F401  (registers the task ids)
+from aif_core.priors import amortised_prior, squashed_gaussian_moments
+from sb3_aif import CHI
+from sb3_aif.chi import CHIPolicy
+
+#: Displacement per unit action of the hand-built linear dynamics.
+SPEED = 0.05
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(threads)
+
+
+@pytest.mark.parametrize("mu", [-2.0, 0.0, 1.5, 6.0])
+@pytest.mark.parametrize("sigma", [1e-6, 0.05, 0.5, 1.0, 3.0, math.exp(2.0)])
+def test_squashed_moments_match_monte_carlo(mu, sigma):
+    gen = th.Generator().manual_seed(0)
+    samples = th.tanh(mu + sigma * th.randn(400_000, dtype=th.float64, generator=gen))
+    mean, std = squashed_gaussian_moments(th.tensor([mu]), th.tensor([sigma]))
+    # Monte Carlo error is about std / sqrt(N) < 2e-3; relative accuracy matters for tiny spreads.
+    assert float(mean) == pytest.approx(samples.mean().item(), abs=3e-3)
+    assert float(std) == pytest.approx(samples.std().item(), rel=2e-2, abs=3e-3)
+    assert -1 <= float(mean) <= 1 and 0 <= float(std) <= 1
+
+
+def test_squashed_moments_for_tiny_and_saturated_spreads():
+    mean, std = squashed_gaussian_moments(th.tensor([0.3, 30.0, -40.0]), th.tensor([1e-9, 1.0, 1e-3]))
+    # Delta method limit for a tiny spread; saturation elsewhere.
+    assert float(std[0]) == pytest.approx((1 - math.tanh(0.3) ** 2) * 1e-9, rel=1e-3)
+    th.testing.assert_close(mean[1:], th.tensor([1.0, -1.0]))
+    assert th.all(std[1:] < 1e-6)
+
+
+def linear_policy(
+    target: tuple[float, float] = (0.5, -0.3),
+    log_std: float = -4.0,
+    n_iterations: int = 8,
+    reward_fn=None,
+    **kwargs,
+) -> CHIPolicy:
+    """A CHIPolicy on a 2-D state whose ensemble is exactly s' = s + SPEED * a (tiny noise) and whose actor
+    is the constant squashed Gaussian tanh(N(atanh(target), e^log_std)) everywhere."""
+    space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+    goal = th.tensor(target)
+    if reward_fn is None:
+
+        def reward_fn(s, a, s_next):
+            # The best action is ``target`` at every state: the model agrees with that prior.
+            return -(a - goal).square().sum(-1)
+
+    config = dict(ensemble_size=2, horizon=5, n_candidates=200, n_iterations=n_iterations, beta=0.5)
+    config.update(kwargs)
+    policy = CHIPolicy(
+        space, space, lambda _: 1e-3, net_arch=[8], model_net_arch=[], reward_fn=reward_fn, **config
+    )
+    with th.no_grad():
+        head = policy.ensemble.head
+        head.weight.zero_()
+        head.bias.zero_()
+        head.bias[..., 2:] = -30.0  # log-variance at its lower bound
+        for j in range(2):
+            head.weight[:, 2 + j, j] = SPEED
+        actor = policy.actor
+        actor.mu.weight.zero_()
+        actor.mu.bias.copy_(th.atanh(th.tensor(target)))
+        actor.log_std.weight.zero_()
+        actor.log_std.bias.fill_(log_std)
+    policy.n_model_fits += 1
+    return policy
+
+
+def test_prior_is_the_actor_rolled_through_the_model():
+    policy = linear_policy(target=(0.5, -0.3), log_std=-1.0)
+    states = th.tensor([[0.0, 0.0], [0.2, -0.4]])
+    mean, std = policy.amortised_prior(states)
+    assert mean.shape == std.shape == (2, policy.planner.horizon, 2)
+    expected_mean, expected_std = squashed_gaussian_moments(
+        th.atanh(th.tensor([0.5, -0.3])), th.tensor(math.exp(-1))
+    )
+    th.testing.assert_close(mean, expected_mean.expand_as(mean))
+    th.testing.assert_close(std, expected_std.expand_as(std))
+    # The imagined states follow the prior's mean action through the ensemble's mean prediction.
+    visited = []
+
+    def recording_policy(s):
+        visited.append(s)
+        return policy.policy_moments(s)
+
+    amortised_prior(policy.ensemble, recording_policy, states, 3)
+    th.testing.assert_close(visited[2], states + 2 * SPEED * expected_mean, atol=1e-5, rtol=0)
+    # Deterministic: the prior is a function of the state and the weights.
+    th.testing.assert_close(policy.amortised_prior(states)[0], mean, rtol=0, atol=0)
+
+
+def test_confident_prior_that_the_model_agrees_with_is_kept():
+    policy = linear_policy(target=(0.5, -0.3), log_std=-4.0)
+    states = th.zeros(1, 2)
+    action = policy.plan(states, deterministic=True)
+    prior_mean, _ = policy.amortised_prior(states)
+    th.testing.assert_close(action, prior_mean[:, 0], atol=5e-3, rtol=0)
+    assert policy.last_plan["kl_init_final"] < 5.0
+
+
+def test_wrong_prior_is_corrected():
+    a_star = th.tensor([0.5, -0.3])
+
+    def reward_fn(s, a, s_next):
+        return -(a - a_star).square().sum(-1)
+
+    # The actor prefers (-0.5, 0.3); the model's reward says (0.5, -0.3).
+    states = th.zeros(1, 2)
+    uncertain = linear_policy(target=(-0.5, 0.3), log_std=-0.5, reward_fn=reward_fn)
+    prior_mean, _ = uncertain.amortised_prior(states)
+    prior_error = th.linalg.norm(prior_mean[0, 0] - a_star)
+    uncertain_error = th.linalg.norm(uncertain.plan(states, deterministic=True) - a_star)
+    assert uncertain_error < 0.35 * prior_error
+    # A confident but wrong prior is still moved towards the model's optimum, but less far.
+    confident = linear_policy(target=(-0.5, 0.3), log_std=-2.0, reward_fn=reward_fn)
+    confident_error = th.linalg.norm(confident.plan(states, deterministic=True) - a_star)
+    assert uncertain_error < confident_error < 0.9 * prior_error
+    agreeing = linear_policy(target=(0.5, -0.3), log_std=-2.0, reward_fn=reward_fn)
+    agreeing.plan(states, deterministic=True)
+    assert confident.last_plan["kl_init_final"] > 10 * agreeing.last_plan["kl_init_final"]
+
+
+@pytest.mark.parametrize("scale", [1e6, 1e30, -1e30])
+def test_extreme_returns_give_finite_plans(scale):
+    def reward_fn(s, a, s_next):
+        return scale * (a[..., 0] - a[..., 1])
+
+    policy = linear_policy(reward_fn=reward_fn, log_std=-0.5)
+    for deterministic in (True, False):
+        action = policy.plan(th.zeros(3, 2), deterministic)
+        assert th.isfinite(action).all() and action.abs().max() <= 1
+        assert math.isfinite(policy.last_plan["kl_init_final"])
+
+
+def test_early_stopping_rules():
+    states = th.zeros(2, 2)
+    full = linear_policy(log_std=-0.5, n_iterations=6)
+    full.plan(states, deterministic=True)
+    assert full.last_plan["iterations"] == 6
+    # A loose KL tolerance stops after the first refit.
+    loose = linear_policy(log_std=-0.5, n_iterations=6, kl_tol=1e6)
+    loose.plan(states, deterministic=True)
+    assert loose.last_plan["iterations"] == 1
+    # Below the spread threshold the prior's mean is executed without iterating.
+    skip = linear_policy(log_std=-4.0, n_iterations=6, std_tol=0.05)
+    action = skip.plan(states, deterministic=True)
+    prior_mean, _ = skip.amortised_prior(states)
+    assert skip.last_plan["iterations"] == 0 and skip.last_plan["kl_init_final"] == 0
+    assert skip.last_plan["planned_share"] == 0
+    th.testing.assert_close(action, prior_mean[:, 0], rtol=0, atol=0)
+    # Above it, planning runs.
+    wide = linear_policy(log_std=-0.5, n_iterations=6, std_tol=0.05)
+    wide.plan(states, deterministic=True)
+    assert wide.last_plan["iterations"] == 6 and wide.last_plan["planned_share"] == 1
+
+
+def test_gsde_spread_is_the_state_dependent_std():
+    env = gym.make("Pendulum-v1", max_episode_steps=40)
+    model = CHI(
+        "MlpPolicy",
+        env,
+        use_sde=True,
+        learning_starts=30,
+        buffer_size=300,
+        batch_size=16,
+        ensemble_size=2,
+        horizon=3,
+        n_candidates=12,
+        n_iterations=2,
+        n_epochs=2,
+        policy_kwargs=dict(net_arch=[16, 16], model_net_arch=[16], reward_net_arch=[16], log_std_init=-1.0),
+        seed=0,
+    )
+    model.learn(60)
+    assert model.policy.plans
+    obs = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(3)]))
+    mu, sigma = model.policy.policy_moments(obs)
+    # Monte Carlo over gSDE's exploration matrices: u = mu + latent @ E, E_ij ~ N(0, std_ij^2).
+    actor = model.actor
+    with th.no_grad():
+        latent = actor.latent_pi(actor.extract_features(obs, actor.features_extractor))
+        std = actor.action_dist.get_std(actor.log_std)
+        gen = th.Generator().manual_seed(0)
+        noise = th.randn((20_000, *std.shape), generator=gen) * std
+        samples = mu + th.einsum("bl,nla->nba", latent, noise)
+    th.testing.assert_close(sigma, samples.std(0), rtol=3e-2, atol=1e-3)
+    th.testing.assert_close(mu, samples.mean(0), rtol=0, atol=5e-2 * float(sigma.max()))
+    prior_mean, prior_std = model.policy.amortised_prior(obs)
+    expected_mean, expected_std = squashed_gaussian_moments(mu, sigma)
+    th.testing.assert_close(prior_mean[:, 0], expected_mean)
+    th.testing.assert_close(prior_std[:, 0], expected_std)
+    action, _ = model.predict(obs.numpy(), deterministic=True)
+    assert action.shape == (3, 1)
+
+
+class _Episodes(BaseCallback):
+    """Records, per episode, whether the goal was reached."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.reached: list[bool] = []
+        self._now = False
+
+    def _on_step(self) -> bool:
+        info = self.locals["infos"][0]
+        self._now |= bool(info.get("is_success"))
+        if self.locals["dones"][0]:
+            self.reached.append(self._now)
+            self._now = False
+        return True
+
+
+def point_mass_chi(**kwargs) -> CHI:
+    env = gym.make("sb3_aif/PointMassWall-v0", episode_steps=50)
+    config = dict(
+        seed=0,
+        learning_starts=50,
+        batch_size=64,
+        ensemble_size=3,
+        horizon=8,
+        n_candidates=64,
+        n_iterations=3,
+        beta=0.2,
+        n_epochs=30,
+        model_batch_size=32,
+        policy_kwargs=dict(net_arch=[32, 32], model_net_arch=[32, 32], reward_net_arch=[32, 32]),
+    )
+    return CHI("MlpPolicy", env, **{**config, **kwargs})
+
+
+def test_chi_reaches_the_point_mass_goal():
+    """One random episode, then CHI plans its way through the hole within a few episodes.
+
+    The task's reward is given (``reward_fn``), so the test isolates what CHI learns and does each step:
+    the dynamics fits, SAC's prior and the planner. A reward learned from one random episode near the
+    start extrapolates poorly to the goal and needs more episodes (see the measurement in the README).
+    """
+    goal = th.tensor([0.95, 0.95])
+    model = point_mass_chi(reward_fn=lambda s, a, s_next: -th.linalg.norm(s_next - goal, dim=-1))
+    episodes = _Episodes()
+    model.learn(5 * 50, callback=episodes)
+    assert not episodes.reached[0], "the random warm-up episode should not reach the goal"
+    assert any(episodes.reached), episodes.reached
+
+
+def test_models_fit_the_replay_buffer():
+    """The ensemble and reward model are fitted on aligned (s_t, a_t, s_{t+1}, r_t) rows of the buffer."""
+    model = point_mass_chi(n_epochs=60, model_batch_size=16)
+    model.learn(2 * 50)
+    states, actions, next_states, rewards = model._transitions()
+    assert states.shape == (100, 2) and rewards.shape == (100,)
+    with th.no_grad():
+        predicted, _ = model.policy.ensemble.next_state_moments(states, actions)
+        reward = model.policy.reward_model(states, actions)
+    # The true dynamics move by 0.05 * a per step; the reward is minus the distance after the move.
+    th.testing.assert_close(next_states, (states + SPEED * actions).clamp(0, 1), atol=1e-5, rtol=0)
+    # Errors well below a step (0.05) and the spread of the rewards: no row is paired with the wrong step.
+    assert (predicted.mean(0) - next_states).abs().mean() < 0.005
+    assert (reward - rewards).abs().mean() < 0.3 * rewards.std()
