@@ -58,6 +58,11 @@ def build_parser() -> argparse.ArgumentParser:
             "--threads", type=int, default=None, help="torch threads per job (default cores // jobs)"
         )
         p.add_argument("--device", default=None, help="torch device overriding the profile's")
+        p.add_argument(
+            "--rerun",
+            action="store_true",
+            help="run finished jobs again; their files are kept as seed<k>.jsonl.previous-<n>",
+        )
 
     run = sub.add_parser(
         "run", help="run (or resume) a suite's jobs", epilog=catalogue(), formatter_class=formatter
@@ -158,6 +163,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     jobs = select_jobs(parser, args)
     if args.jobs < 1 or (args.threads is not None and args.threads < 1):
         parser.error(f"--jobs and --threads must be >= 1, got {args.jobs} and {args.threads}")
+    if args.rerun:
+        for job in jobs:
+            if store.job_status(job.path(args.results_dir)) == "done":
+                store.set_aside(job.path(args.results_dir), "previous")
     failed = run_jobs(jobs, args.results_dir, args.jobs, args.threads, args.device)
     if args.command == "quick":
         report(args.results_dir, "quick", jobs[0].profile, echo=True)

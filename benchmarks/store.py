@@ -41,10 +41,13 @@ def job_status(path: Path) -> str:
     return "done" if records and records[-1].get("type") == "done" else "partial"
 
 
-def set_aside(path: Path) -> Path:
-    """Rename an unfinished job file to the first free ``<name>.partial-<n>`` and return the new path."""
+def set_aside(path: Path, label: str = "partial") -> Path:
+    """Rename a job file to the first free ``<name>.<label>-<n>`` and return the new path.
+
+    ``partial`` for an unfinished job, ``previous`` for a finished one that is run again on request.
+    """
     n = 1
-    while (target := path.with_name(f"{path.name}.partial-{n}")).exists():
+    while (target := path.with_name(f"{path.name}.{label}-{n}")).exists():
         n += 1
     path.rename(target)
     return target

@@ -115,15 +115,22 @@ def build_planner(config: PlannerConfig, device: th.device) -> tuple[Callable[[i
 def planner_flops(
     config: PlannerConfig = HALF_CHEETAH, repeats: int = 3, device: str = "cpu"
 ) -> dict[str, Any]:
-    """Time ``SequencePlanner.plan`` (after a one-iteration warm-up) and report the achieved matmul FLOP/s
-    of the median and the best call."""
+    """Time ``SequencePlanner.plan`` (after a one-iteration warm-up) and report the achieved matmul FLOP/s.
+
+    On a shared machine the available compute drifts during a run, so every call is bracketed by two short
+    peak measurements and also compared with their mean: ``share_median`` is the median over calls of
+    planner FLOP/s / peak FLOP/s at that moment.
+    """
     plan, flops = build_planner(config, th.device(device))
     plan(1)
-    times = []
+    times, shares = [], []
     for _ in range(repeats):
+        before = peak_matmul_flops(repeats=3, device=device)["flops"]
         start = time.perf_counter()
         plan()
         times.append(time.perf_counter() - start)
+        after = peak_matmul_flops(repeats=3, device=device)["flops"]
+        shares.append(flops / times[-1] / (0.5 * (before + after)))
     median = float(np.median(times))
     return dict(
         config=asdict(config),
@@ -132,6 +139,8 @@ def planner_flops(
         median_s=median,
         flops_median=flops / median,
         flops_best=flops / min(times),
+        share_per_call=shares,
+        share_median=float(np.median(shares)),
     )
 
 
@@ -258,6 +267,19 @@ def sac_steps_per_second(
 PEAK_TARGET, SHARE_TARGET = 0.65, 0.90
 
 
+def _commit(info: dict[str, Any] | None) -> str:
+    if info is None:
+        return "unknown (no git)"
+    return f"`{info['commit'][:12]}`" + (" (uncommitted changes)" if info["dirty"] else "")
+
+
+def _machine(m: dict[str, Any]) -> str:
+    return (
+        f"{m['platform']}, {m['processor']}, {m['cpu_count']} CPUs, Python {m['python']}, "
+        f"torch {m['torch']}, GPU: {m['gpu'] or 'none'}"
+    )
+
+
 def markdown(result: dict[str, Any]) -> str:
     """The results as a short markdown page."""
     act, sac = result["acting"], result["sac"]
@@ -265,20 +287,23 @@ def markdown(result: dict[str, Any]) -> str:
     lines = [
         "# Throughput",
         "",
-        f"- date: {result['date']}; commit: {result['commit']}",
-        f"- machine: {result['machine']}",
+        f"- date: {result['date']}; commit: {_commit(result['commit'])}",
+        f"- machine: {_machine(result['machine'])}",
         f"- device: {result['device']}; load average (1, 5, 15 min) before the run: {result['load_average']}",
         "",
-        "| torch threads | peak fp32 matmul | planner (median call) | planner / peak (target >= 65%) |",
-        "|---|---|---|---|",
+        "| torch threads | peak fp32 matmul (best) | planner (median call) | planner / best peak | "
+        "planner / peak around each call, median (target >= 65%) |",
+        "|---|---|---|---|---|",
     ]
     for run in result["runs"]:
         peak, plan = run["peak"], run["planner"]
+        calls = ", ".join(f"{100 * x:.0f}%" for x in plan["share_per_call"])
         lines.append(
             f"| {run['threads']} | {peak['flops'] / 1e9:.1f} GFLOP/s | "
             f"{plan['flops_median'] / 1e9:.1f} GFLOP/s "
             f"({plan['median_s']:.1f} s per plan) | {100 * plan['flops_median'] / peak['flops']:.0f}% "
-            f"(best call {100 * plan['flops_best'] / peak['flops']:.0f}%) |"
+            f"(best call {100 * plan['flops_best'] / peak['flops']:.0f}%) | "
+            f"{100 * plan['share_median']:.0f}% (calls: {calls}) |"
         )
     lines += [
         "",
@@ -341,7 +366,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         th.set_num_threads(threads)
         run: dict[str, Any] = dict(threads=threads, peak=peak_matmul_flops(device=args.device))
         run["planner"] = planner_flops(device=args.device)
-        share = run["planner"]["flops_median"] / run["peak"]["flops"]
+        share = run["planner"]["share_median"]
         print(
             f"{threads} threads: peak {run['peak']['flops'] / 1e9:.1f} GFLOP/s, planner "
             f"{run['planner']['flops_median'] / 1e9:.1f} GFLOP/s = {100 * share:.0f}% of peak",

@@ -80,3 +80,14 @@ def test_process_pool_runs_jobs(results_dir: Path) -> None:
     jobs = store.load_results(results_dir)
     assert len(jobs) == 2 and all(j.finished for j in jobs)
     assert {j.start["torch_threads"] for j in jobs} == {max(1, (os.cpu_count() or 1) // 2)}
+
+
+def test_rerun_keeps_the_previous_result(results_dir: Path) -> None:
+    args = ["run", "--suite", "quick", "--profile", "test", "--algorithm", "sac", "--seeds", "0"]
+    args += ["--threads", "1", "--results-dir", str(results_dir)]
+    assert main(args) == 0
+    path = store.load_results(results_dir)[0].path
+    first = path.read_bytes()
+    assert main([*args, "--rerun"]) == 0
+    assert path.with_name("seed0.jsonl.previous-1").read_bytes() == first
+    assert store.job_status(path) == "done" and [j.path for j in store.load_results(results_dir)] == [path]
