@@ -1,7 +1,9 @@
 """Reward model p(o_r | s, a) = N(f_lambda(s, a), 1) (thesis §3.4.5, SPEC §1).
 
 The model is trained on aligned pairs (s_t, a_t) -> r_t and queried with the same pairing in imagined
-rollouts. A user-supplied function with the same call signature can replace it.
+rollouts. Inputs and the target are normalised with data statistics, so rewards far from zero or on any
+scale are learned as well as unit ones; the output is in raw reward units. A user-supplied function with
+the same call signature can replace it.
 """
 
 from __future__ import annotations
@@ -41,16 +43,21 @@ class RewardModel(nn.Module):
         layers.append(nn.Linear(sizes[-1], 1))
         self.net = nn.Sequential(*layers)
         self.input_normalizer = Normalizer(state_dim + action_dim)
+        self.reward_normalizer = Normalizer(1)
 
     def reset_parameters(self) -> None:
-        """Fresh weights (cold start); the normaliser is kept."""
+        """Fresh weights (cold start); the normalisers are kept."""
         for module in self.net:
             if isinstance(module, nn.Linear):
                 module.reset_parameters()
 
-    def fit_normalizers(self, states: th.Tensor, actions: th.Tensor) -> None:
-        """Fit the input statistics to a data set of (s_t, a_t) pairs."""
+    def fit_normalizers(
+        self, states: th.Tensor, actions: th.Tensor, rewards: th.Tensor | None = None
+    ) -> None:
+        """Fit the input statistics to (s_t, a_t) pairs and, given the (N,) rewards, the target's."""
         self.input_normalizer.fit(th.cat([states, actions], -1))
+        if rewards is not None:
+            self.reward_normalizer.fit(rewards[:, None])
 
     def forward(
         self, states: th.Tensor, actions: th.Tensor, next_states: th.Tensor | None = None
@@ -60,6 +67,10 @@ class RewardModel(nn.Module):
         ``next_states`` is accepted for the ``RewardFn`` signature and ignored: the model is fitted on
         (s_t, a_t) -> r_t.
         """
+        return self.reward_normalizer.inverse(self.normalized(states, actions)[..., None])[..., 0]
+
+    def normalized(self, states: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """The network's output, the mean reward in normalised units, (...,)."""
         return self.net(self.input_normalizer(th.cat([states, actions], -1))).squeeze(-1)
 
     def matmul_flops(self, n_rows: int) -> int:

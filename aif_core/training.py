@@ -92,8 +92,12 @@ def ensemble_loss(
 
 
 def reward_loss(model: RewardModel, states: th.Tensor, actions: th.Tensor, rewards: th.Tensor) -> th.Tensor:
-    """Squared error of the reward model on aligned (s_t, a_t) -> r_t, the NLL of N(f, 1) up to a constant."""
-    return 0.5 * (model(states, actions) - rewards).square().mean()
+    """Squared error of the reward model on aligned (s_t, a_t) -> r_t, the NLL of N(f, 1) up to a constant.
+
+    Measured in normalised reward units: the same minimiser, on a scale that suits Adam's step size.
+    """
+    targets = model.reward_normalizer(rewards[..., None])[..., 0]
+    return 0.5 * (model.normalized(states, actions) - targets).square().mean()
 
 
 def fit_ensemble(
@@ -174,13 +178,15 @@ def fit_reward(
 ) -> FitResult:
     """Train the reward model on aligned (s_t, a_t) -> r_t by squared error (NLL of N(f, 1)).
 
+    The losses returned are in normalised reward units.
+
     Arguments as for :func:`fit_ensemble`, with ``rewards`` of shape (N,) the reward of step t.
     """
     check_finite("reward data", states, actions, rewards)
     if cold_start:
         model.reset_parameters()
     train_idx, hold_idx = split_holdout(states.shape[0], holdout_ratio, states.device)
-    model.fit_normalizers(states[train_idx], actions[train_idx])
+    model.fit_normalizers(states[train_idx], actions[train_idx], rewards[train_idx])
     optimizer = th.optim.Adam(model.parameters(), lr=learning_rate, weight_decay=weight_decay)
     best_loss, best_state = float("inf"), None
     train_loss = float("nan")

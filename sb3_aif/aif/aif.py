@@ -6,17 +6,17 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
-from aif_core import Objective, RewardFn, check_finite, fit_ensemble, fit_reward
+from aif_core import Objective, RewardFn
 from sb3_aif.aif.policies import AIFPolicy, MlpPolicy
+from sb3_aif.common.model_learning import check_step, fit_models, replay_transitions
+from sb3_aif.common.spaces import check_spaces
 
 SelfAIF = TypeVar("SelfAIF", bound="AIF")
 
@@ -32,39 +32,6 @@ _POLICY_ARGUMENTS = (
     "momentum",
     "reward_fn",
 )
-
-
-def check_spaces(observation_space: spaces.Space, action_space: spaces.Space, algorithm: str) -> None:
-    """Raise ``ValueError`` for spaces a model-based planner over state vectors cannot handle."""
-    if not isinstance(action_space, spaces.Box):
-        raise ValueError(
-            f"{algorithm} plans continuous actions and needs a Box action space, got {action_space}; "
-            "discrete tasks are not supported"
-        )
-    if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
-        raise ValueError(
-            f"{algorithm} needs a bounded action space (finite low and high) to scale actions into [-1, 1], "
-            f"got {action_space}; wrap the env with gymnasium.wrappers.ClipAction or RescaleAction"
-        )
-    if len(action_space.shape) != 1:
-        raise ValueError(f"{algorithm} needs a 1-D action Box, got shape {action_space.shape}")
-    if isinstance(observation_space, spaces.Dict):
-        raise ValueError(
-            f"{algorithm} models state vectors, got a Dict observation space {observation_space}; "
-            "wrap the env with gymnasium.wrappers.FlattenObservation"
-        )
-    if not isinstance(observation_space, spaces.Box) or is_image_space(
-        observation_space, check_channels=False
-    ):
-        raise ValueError(
-            f"{algorithm} models low-dimensional state vectors, got {observation_space}; image or non-Box "
-            "observations need a wrapper that turns them into a flat float vector"
-        )
-    if len(observation_space.shape) != 1:
-        raise ValueError(
-            f"{algorithm} needs 1-D observations, got shape {observation_space.shape}; "
-            "wrap the env with gymnasium.wrappers.FlattenObservation"
-        )
 
 
 class AIF(OffPolicyAlgorithm):
@@ -266,53 +233,33 @@ class AIF(OffPolicyAlgorithm):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        for name, value in (("observation", new_obs), ("reward", reward)):
-            bad = ~np.isfinite(np.asarray(value, dtype=np.float64)).reshape(len(dones), -1).all(-1)
-            if bad.any():
-                envs = np.flatnonzero(bad).tolist()
-                raise ValueError(f"non-finite {name} from env index {envs} at step {self.num_timesteps}")
+        check_step(new_obs, reward, len(dones), self.num_timesteps)
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         if dones.any():
             self.policy.reset_plans(th.as_tensor(dones, dtype=th.bool))
-
-    def _transitions(self) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
-        """All stored (s_t, a_t, s_{t+1}, r_t), aligned row by row, as tensors on the model's device."""
-        buffer = self.replay_buffer
-        n = buffer.buffer_size if buffer.full else buffer.pos
-        obs_dim, act_dim = self.observation_space.shape[0], self.action_space.shape[0]
-
-        def rows(array: np.ndarray, dim: int) -> th.Tensor:
-            return th.as_tensor(array[:n].reshape(-1, dim), dtype=th.float32, device=self.device)
-
-        return (
-            rows(buffer.observations, obs_dim),
-            rows(buffer.actions, act_dim),
-            rows(buffer.next_observations, obs_dim),
-            rows(buffer.rewards, 1).squeeze(-1),
-        )
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         """Fit the ensemble and the reward model on the whole replay buffer (``gradient_steps`` is unused:
         one call is one fit of ``n_epochs``)."""
         if not self.objective_config.plans:
             return
-        states, actions, next_states, rewards = self._transitions()
-        check_finite("replay buffer", states, actions, next_states, rewards)
         self.policy.set_training_mode(True)
+        transitions = replay_transitions(self.replay_buffer, self.device, self._vec_normalize_env)
         lr = self.lr_schedule(self._current_progress_remaining)
-        fit = dict(n_epochs=self.n_epochs, batch_size=batch_size, learning_rate=lr)
-        fit.update(holdout_ratio=self.holdout_ratio, cold_start=self.cold_start)
-        dynamics = fit_ensemble(self.policy.ensemble, states, actions, next_states, **fit)
-        self.logger.record("train/model_nll", dynamics.train_loss)
-        if dynamics.holdout_loss is not None:
-            self.logger.record("train/model_holdout_nll", dynamics.holdout_loss)
-        if self.policy.reward_model is not None:
-            reward = fit_reward(self.policy.reward_model, states, actions, rewards, **fit)
-            self.logger.record("train/reward_loss", reward.train_loss)
+        fit_models(
+            self.policy.ensemble,
+            self.policy.reward_model,
+            transitions,
+            self.logger,
+            self.n_epochs,
+            batch_size,
+            lr,
+            self.holdout_ratio,
+            self.cold_start,
+        )
         self.policy.set_training_mode(False)
         self.n_model_fits += 1
         self.logger.record("train/n_model_fits", self.n_model_fits)
-        self.logger.record("train/n_transitions", states.shape[0])
 
     def learn(
         self: SelfAIF,

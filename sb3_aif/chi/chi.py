@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -16,9 +15,10 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule, TrainFrequencyUnit
 
-from aif_core import Objective, RewardFn, check_finite, fit_ensemble, fit_reward
-from sb3_aif.aif.aif import check_spaces
+from aif_core import Objective, RewardFn
 from sb3_aif.chi.policies import CHIPolicy, MlpPolicy
+from sb3_aif.common.model_learning import check_step, fit_models, replay_transitions
+from sb3_aif.common.spaces import check_spaces
 
 SelfCHI = TypeVar("SelfCHI", bound="CHI")
 
@@ -325,40 +325,8 @@ class CHI(SAC):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        for name, value in (("observation", new_obs), ("reward", reward)):
-            bad = ~np.isfinite(np.asarray(value, dtype=np.float64)).reshape(len(dones), -1).all(-1)
-            if bad.any():
-                envs = np.flatnonzero(bad).tolist()
-                raise ValueError(f"non-finite {name} from env index {envs} at step {self.num_timesteps}")
+        check_step(new_obs, reward, len(dones), self.num_timesteps)
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
-
-    def _transitions(self) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
-        """All stored one-step (s_t, a_t, s_{t+1}, r_t), aligned row by row, as tensors on the model's device,
-        in the observation and reward scale the policy sees (VecNormalize's, when the env has one)."""
-        buffer = self.replay_buffer
-        assert buffer is not None, "no replay buffer"
-        n = buffer.buffer_size if buffer.full else buffer.pos
-        obs = buffer.observations[:n]
-        valid = np.ones(obs.shape[:2], dtype=bool)
-        if buffer.optimize_memory_usage:
-            # The next state is the next row's state; at an episode end that row holds the reset state, and
-            # in a full buffer row ``pos`` lost its state to the newest row's next state.
-            next_obs = buffer.observations[(np.arange(n) + 1) % buffer.buffer_size]
-            valid &= buffer.dones[:n] == 0
-            if buffer.full:
-                valid[buffer.pos] = False
-        else:
-            next_obs = buffer.next_observations[:n]
-        rewards = buffer.rewards[:n]
-        if self._vec_normalize_env is not None:
-            obs = self._vec_normalize_env.normalize_obs(obs)
-            next_obs = self._vec_normalize_env.normalize_obs(next_obs)
-            rewards = self._vec_normalize_env.normalize_reward(rewards)
-
-        def rows(array: np.ndarray) -> th.Tensor:
-            return th.as_tensor(np.asarray(array)[valid], dtype=th.float32, device=self.device)
-
-        return rows(obs), rows(buffer.actions[:n]), rows(next_obs), rows(rewards)
 
     def _model_fit_due(self) -> bool:
         if self.n_model_fits == 0:
@@ -370,28 +338,26 @@ class CHI(SAC):
 
     def fit_models(self) -> None:
         """Fit the ensemble and the reward model on the whole replay buffer (``aif_core.training``)."""
-        start = time.perf_counter()
         if not hasattr(self, "_logger"):
             # Called before learn(), which sets up SB3's logger: record into a silent one meanwhile.
             self._logger = Logger(folder=None, output_formats=[])
-        states, actions, next_states, rewards = self._transitions()
-        check_finite("replay buffer", states, actions, next_states, rewards)
         lr = self.model_learning_rate
         lr = lr(self._current_progress_remaining) if callable(lr) else lr
-        fit = dict(n_epochs=self.n_epochs, batch_size=self.model_batch_size, learning_rate=lr)
-        fit.update(holdout_ratio=self.holdout_ratio, cold_start=self.cold_start)
-        dynamics = fit_ensemble(self.policy.ensemble, states, actions, next_states, **fit)
-        self.logger.record("train/model_nll", dynamics.train_loss)
-        if dynamics.holdout_loss is not None:
-            self.logger.record("train/model_holdout_nll", dynamics.holdout_loss)
-        if self.policy.reward_model is not None:
-            reward = fit_reward(self.policy.reward_model, states, actions, rewards, **fit)
-            self.logger.record("train/reward_loss", reward.train_loss)
+        transitions = replay_transitions(self.replay_buffer, self.device, self._vec_normalize_env)
+        fit_models(
+            self.policy.ensemble,
+            self.policy.reward_model,
+            transitions,
+            self.logger,
+            self.n_epochs,
+            self.model_batch_size,
+            lr,
+            self.holdout_ratio,
+            self.cold_start,
+        )
         self.policy.n_model_fits += 1
         self._model_fit_timestep, self._model_fit_episode = self.num_timesteps, self._episode_num
         self.logger.record("train/n_model_fits", self.n_model_fits)
-        self.logger.record("train/n_transitions", states.shape[0])
-        self.logger.record("train/model_fit_s", time.perf_counter() - start)
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         """SAC's gradient updates (unchanged), then a model fit when ``model_train_freq`` has elapsed."""

@@ -10,11 +10,9 @@ from pathlib import Path
 
 import pytest
 
+# torchrl's wheel ships a top-level ``benchmarks`` package: pyproject's pytest ``pythonpath`` puts the
+# repository first, and the CLI is run from the repository root, as ``python -m`` needs.
 REPO = Path(__file__).resolve().parents[2]
-# torchrl 0.14.1's wheel installs a top-level ``benchmarks`` namespace package into site-packages; unless
-# the repository root comes first on sys.path (as with ``python -m``) it shadows this project's package.
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
 
 
 def _command(*args: str, results_dir: Path | None = None) -> list[str]:

@@ -152,3 +152,17 @@ def test_rollout_rejects_mismatched_states():
     model = GaussianEnsemble(2, 1, ensemble_size=2, hidden_sizes=(4,))
     with pytest.raises(ValueError, match="states must have shape"):
         score_sequences(model, RewardModel(2, 1, (4,)), Objective(), th.zeros(3, 2), th.zeros(2, 5, 4, 1))
+
+
+def test_reward_model_learns_offset_rewards_as_well_as_centred_ones():
+    # Point-mass-like rewards: far from zero with a small spread. Target normalisation makes the fit
+    # as accurate, relative to the spread, as for centred rewards.
+    th.manual_seed(0)
+    states, actions, _ = linear_data()
+    centred = 0.08 * th.tanh(states[:, 0])
+    errors = []
+    for offset in (0.0, -1.2):
+        model = RewardModel(3, 2, hidden_sizes=(32, 32))
+        fit_reward(model, states, actions, centred + offset, n_epochs=20, batch_size=64)
+        errors.append((model(states, actions) - centred - offset).abs().mean().item())
+    assert errors[1] < 0.01 and errors[1] < 2 * errors[0] + 1e-3

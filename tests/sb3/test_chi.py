@@ -22,6 +22,7 @@ from stable_baselines3.common.logger import configure
 import sb3_aif  # noqa: F401  (registers the task ids)
 from sb3_aif import CHI
 from sb3_aif.chi import CHIPolicy
+from sb3_aif.common.model_learning import replay_transitions
 
 #: A CHI small enough for CPU tests: tiny networks, buffers, planner and model fits.
 SMALL = dict(
@@ -305,7 +306,7 @@ def test_memory_efficient_buffer_rows():
         seed=0, optimize_memory_usage=True, replay_buffer_kwargs=dict(handle_timeout_termination=False)
     )
     model.learn(100)
-    states, _, next_states, _ = model._transitions()
+    states, _, next_states, _ = replay_transitions(model.replay_buffer, model.device)
     # Two episode ends (steps 40 and 80) have no stored next state and are left out.
     assert states.shape[0] == 100 - 2
     buffer = model.replay_buffer

@@ -15,6 +15,7 @@ import sb3_aif  # noqa: F401  (registers the task ids)
 from aif_core.priors import amortised_prior, squashed_gaussian_moments
 from sb3_aif import CHI
 from sb3_aif.chi import CHIPolicy
+from sb3_aif.common.model_learning import replay_transitions
 
 #: Displacement per unit action of the hand-built linear dynamics.
 SPEED = 0.05
@@ -267,7 +268,7 @@ def test_models_fit_the_replay_buffer():
     """The ensemble and reward model are fitted on aligned (s_t, a_t, s_{t+1}, r_t) rows of the buffer."""
     model = point_mass_chi(n_epochs=60, model_batch_size=16)
     model.learn(2 * 50)
-    states, actions, next_states, rewards = model._transitions()
+    states, actions, next_states, rewards = replay_transitions(model.replay_buffer, model.device)
     assert states.shape == (100, 2) and rewards.shape == (100,)
     with th.no_grad():
         predicted, _ = model.policy.ensemble.next_state_moments(states, actions)

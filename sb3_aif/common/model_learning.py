@@ -1,0 +1,93 @@
+"""Learning the generative model from SB3's replay buffer (thesis §3.4.6), shared by AIF and CHI."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.vec_env import VecNormalize
+
+from aif_core import GaussianEnsemble, RewardModel, check_finite, fit_ensemble, fit_reward
+
+
+def check_step(new_obs: np.ndarray, reward: np.ndarray, n_envs: int, step: int) -> None:
+    """Raise ``ValueError`` naming the env and the step when an env returned NaN or inf."""
+    for name, value in (("observation", new_obs), ("reward", reward)):
+        bad = ~np.isfinite(np.asarray(value, dtype=np.float64)).reshape(n_envs, -1).all(-1)
+        if bad.any():
+            envs = np.flatnonzero(bad).tolist()
+            raise ValueError(f"non-finite {name} from env index {envs} at step {step}")
+
+
+def replay_transitions(
+    buffer: ReplayBuffer, device: th.device, vec_normalize: VecNormalize | None = None
+) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+    """All stored one-step (s_t, a_t, s_{t+1}, r_t), aligned row by row, as float tensors on ``device``.
+
+    Observations and rewards are in the scale the policy sees (VecNormalize's, when the env has one).
+    Actions are the buffer's, scaled to [-1, 1].
+    """
+    n = buffer.buffer_size if buffer.full else buffer.pos
+    obs = buffer.observations[:n]
+    valid = np.ones(obs.shape[:2], dtype=bool)
+    if buffer.optimize_memory_usage:
+        # The next state is the next row's state; at an episode end that row holds the reset state, and in
+        # a full buffer row ``pos`` lost its state to the newest row's next state.
+        next_obs = buffer.observations[(np.arange(n) + 1) % buffer.buffer_size]
+        valid &= buffer.dones[:n] == 0
+        if buffer.full:
+            valid[buffer.pos] = False
+    else:
+        next_obs = buffer.next_observations[:n]
+    rewards = buffer.rewards[:n]
+    if vec_normalize is not None:
+        obs = vec_normalize.normalize_obs(obs)
+        next_obs = vec_normalize.normalize_obs(next_obs)
+        rewards = vec_normalize.normalize_reward(rewards)
+
+    def rows(array: np.ndarray) -> th.Tensor:
+        return th.as_tensor(np.asarray(array)[valid], dtype=th.float32, device=device)
+
+    return rows(obs), rows(buffer.actions[:n]), rows(next_obs), rows(rewards)
+
+
+def fit_models(
+    ensemble: GaussianEnsemble,
+    reward_model: RewardModel | None,
+    transitions: tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor],
+    logger: Logger,
+    n_epochs: int,
+    batch_size: int,
+    learning_rate: float,
+    holdout_ratio: float,
+    cold_start: bool,
+) -> None:
+    """Fit the ensemble (and the reward model, unless a known reward replaces it) and log the losses.
+
+    :param ensemble: the transition model, fitted in place.
+    :param reward_model: the learned reward model, or None when a reward function is given.
+    :param transitions: (s_t, a_t, s_{t+1}, r_t) from :func:`replay_transitions`.
+    :param logger: SB3 logger receiving ``train/model_nll``, ``train/reward_loss`` and friends.
+    :param n_epochs: epochs per fit.
+    :param batch_size: minibatch size.
+    :param learning_rate: Adam step size.
+    :param holdout_ratio: held-out share for best-epoch selection (0: none).
+    :param cold_start: re-initialise before fitting.
+    """
+    start = time.perf_counter()
+    states, actions, next_states, rewards = transitions
+    check_finite("replay buffer", states, actions, next_states, rewards)
+    fit = dict(n_epochs=n_epochs, batch_size=batch_size, learning_rate=learning_rate)
+    fit.update(holdout_ratio=holdout_ratio, cold_start=cold_start)
+    dynamics = fit_ensemble(ensemble, states, actions, next_states, **fit)
+    logger.record("train/model_nll", dynamics.train_loss)
+    if dynamics.holdout_loss is not None:
+        logger.record("train/model_holdout_nll", dynamics.holdout_loss)
+    if reward_model is not None:
+        reward = fit_reward(reward_model, states, actions, rewards, **fit)
+        logger.record("train/reward_loss", reward.train_loss)
+    logger.record("train/n_transitions", states.shape[0])
+    logger.record("train/model_fit_s", time.perf_counter() - start)
