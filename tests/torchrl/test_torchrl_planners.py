@@ -1,0 +1,187 @@
+"""EFEPlanner: TorchRL's planner contract, and proof that its maths is aif_core's."""
+
+from __future__ import annotations
+
+import pytest
+import torch as th
+
+pytest.importorskip("torchrl")
+
+from tensordict import TensorDict  # noqa: E402
+from tensordict.nn import TensorDictModule  # noqa: E402
+from torchrl.data import Bounded, Categorical, Composite, Unbounded  # noqa: E402
+from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, TanhNormal  # noqa: E402
+from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv, MockBatchedUnLockedEnv  # noqa: E402
+
+from aif_core import Objective, SequencePlanner, score_sequences  # noqa: E402
+from aif_core.priors import amortised_prior  # noqa: E402
+from torchrl_aif import AIFModelEnv, EFEPlanner  # noqa: E402
+
+LOW, HIGH = -2.0, 3.0  # asymmetric bounds, so a missing affine map would show
+
+
+def _mock_env(action_spec=None):
+    # TorchRL's batched, unlocked mock env (observation of size 1) with a bounded action spec.
+    env = MockBatchedUnLockedEnv(spec_locked=False)
+    env.action_spec = Bounded(LOW, HIGH, (1,)) if action_spec is None else action_spec
+    return env
+
+
+def _planner(make_world_model, objective="feef", **kwargs):
+    env = _mock_env()
+    wm = make_world_model(state_dim=1, action_dim=1, action_spec=env.action_spec)
+    config = {"planning_horizon": 4, "optim_steps": 2, "num_candidates": 16, "top_k": 4}
+    config.update(kwargs)
+    return env, wm, EFEPlanner(env, wm, objective=objective, **config)
+
+
+def _to_core(action):
+    return 2.0 * (action - LOW) / (HIGH - LOW) - 1.0
+
+
+class TestPlannerContract:
+    @pytest.mark.parametrize("batch_size", [(3,), (5,), (2, 3)])
+    @pytest.mark.parametrize("objective", ["feef", "efe", "reward", "variance", "info"])
+    @pytest.mark.parametrize("update", ["cem", "mirror"])
+    def test_action_in_spec_other_keys_unchanged(self, make_world_model, batch_size, objective, update):
+        env, _, planner = _planner(make_world_model, objective, update=update)
+        td = env.reset(TensorDict(batch_size=batch_size))
+        td_copy = td.clone()
+        td = planner(td)
+        action = td.get("action")
+        assert action.shape == (*batch_size, *env.action_spec.shape)
+        assert env.action_spec.is_in(action)
+        assert set(td.keys()) == set(td_copy.keys()) | {"action"}
+        for key in td_copy.keys(True, True):
+            assert (td_copy[key] == td[key]).all()
+
+    def test_on_aif_model_env_and_rollout(self, make_world_model):
+        wm = make_world_model(state_dim=4, action_dim=2, action_spec=Bounded(-1.0, 1.0, (2,)))
+        env = AIFModelEnv(
+            wm,
+            observation_spec=Composite(observation=Unbounded((4,))),
+            action_spec=Composite(action=Bounded(-1.0, 1.0, (2,))),
+        )
+        planner = EFEPlanner(env, planning_horizon=3, optim_steps=2, num_candidates=8, top_k=2)
+        assert planner.world_model is wm
+        rollout = env.rollout(3, planner)
+        assert rollout["action"].shape == (3, 2)
+        assert planner.last_plan.mean.shape == (1, 3, 2)
+
+    def test_output_is_an_ordinary_tensor(self, make_world_model):
+        env, _, planner = _planner(make_world_model)
+        action = planner(env.reset(TensorDict(batch_size=[2])))["action"]
+        assert not action.is_inference()
+        (action * th.ones(1, requires_grad=True)).sum().backward()  # usable under autograd
+
+    def test_errors(self, make_world_model):
+        wm = make_world_model(state_dim=1, action_dim=1, action_spec=Bounded(LOW, HIGH, (1,)))
+        with pytest.raises(ValueError, match="'action' is unbounded"):
+            EFEPlanner(MockBatchedUnLockedEnv(), wm)
+        with pytest.raises(ValueError, match="'action' is discrete"):
+            EFEPlanner(_mock_env(Categorical(2, (1,))), wm)
+        with pytest.raises(ValueError, match=r"observation spec 'observation' has shape \(1,\)"):
+            EFEPlanner(_mock_env(), make_world_model(state_dim=2, action_spec=Bounded(LOW, HIGH, (1,))))
+        with pytest.raises(ValueError, match="bounds"):
+            EFEPlanner(_mock_env(), make_world_model(state_dim=1))
+        with pytest.raises(ValueError, match="does not plan"):
+            EFEPlanner(_mock_env(), wm, objective="random")
+        with pytest.raises(ValueError, match="needs a world_model"):
+            EFEPlanner(_mock_env())
+        with pytest.raises(ValueError, match="batch_locked"):
+            EFEPlanner(ContinuousActionVecMockEnv(), wm)
+
+
+class TestMathsLivesOnce:
+    @pytest.mark.parametrize("objective", ["feef", "efe", "variance", "info"])
+    def test_scores_equal_core(self, make_world_model, objective):
+        env, wm, planner = _planner(make_world_model, objective, n_particles=2)
+        td = env.reset(TensorDict({"observation": th.randn(3, 1)}, [3]))
+        actions = LOW + (HIGH - LOW) * th.rand(3, 10, 4, 1)
+        th.manual_seed(7)
+        scores = planner.score_candidates(td, actions)
+        th.manual_seed(7)
+        core = score_sequences(
+            wm.ensemble, wm.reward_model, Objective(objective), td["observation"], _to_core(actions), 2
+        )
+        th.testing.assert_close(scores.score, core.score)
+        th.testing.assert_close(scores.extrinsic, core.extrinsic)
+        th.testing.assert_close(scores.epistemic, core.epistemic)
+
+    @pytest.mark.parametrize("update", ["cem", "mirror"])
+    def test_plan_equals_core_planner(self, make_world_model, update):
+        env, wm, planner = _planner(make_world_model, "feef", update=update)
+        td = env.reset(TensorDict({"observation": th.randn(3, 1)}, [3]))
+        th.manual_seed(11)
+        action = planner(td)["action"]
+        core_planner = SequencePlanner(1, horizon=4, n_candidates=16, n_iterations=2, update=update, top_k=4)
+        obs, objective = td["observation"], Objective("feef")
+        th.manual_seed(11)
+        with th.no_grad():
+            result = core_planner.plan(
+                lambda a: score_sequences(wm.ensemble, wm.reward_model, objective, obs, a).score,
+                *core_planner.initial(3),
+            )
+        th.testing.assert_close(action, LOW + 0.5 * (result.mean[:, 0] + 1.0) * (HIGH - LOW))
+
+
+class TestPolicyPrior:
+    def _check(self, env, planner):
+        td = env.reset(TensorDict({"observation": th.randn(3, 1)}, [3]))
+        mean, std = planner.prior_moments(td)
+        assert mean.shape == std.shape == (3, 4, 1)
+        assert (mean.abs() <= 1).all() and (std >= 0).all()
+        action = planner(td)["action"]
+        assert env.action_spec.is_in(action)
+        assert planner.last_plan.kl_init_final.shape == (3,)
+        return td, mean, std
+
+    def test_action_only_prior(self, make_world_model):
+        prior = TensorDictModule(lambda obs: th.full_like(obs, 0.5), ["observation"], ["action"])
+        env, _, planner = _planner(make_world_model, policy_prior=prior, init_std=0.3)
+        _, mean, std = self._check(env, planner)
+        th.testing.assert_close(mean, th.full_like(mean, _to_core(th.tensor(0.5)).item()))
+        th.testing.assert_close(std, th.full_like(std, 0.3))
+
+    def test_loc_scale_prior_is_core_amortised_prior(self, make_world_model):
+        # The rollout and the tanh moment matching are aif_core's (the same function SB3's CHI calls).
+        def prior_fn(obs):
+            return 0.3 * obs + 0.2, 0.5 + 0.1 * obs.abs()
+
+        prior = TensorDictModule(prior_fn, ["observation"], ["loc", "scale"])
+        env, wm, planner = _planner(make_world_model, policy_prior=prior)
+        td, mean, std = self._check(env, planner)
+        core_mean, core_std = amortised_prior(wm.ensemble, prior_fn, td["observation"], 4)
+        th.testing.assert_close(mean, core_mean)
+        th.testing.assert_close(std, core_std)
+
+    def test_tanh_normal_actor_prior(self, make_world_model):
+        env = _mock_env()
+        net = TensorDictModule(
+            th.nn.Sequential(MLP(in_features=1, out_features=2, num_cells=[8]), NormalParamExtractor()),
+            ["observation"],
+            ["loc", "scale"],
+        )
+        actor = ProbabilisticActor(
+            net,
+            in_keys=["loc", "scale"],
+            spec=env.action_spec,
+            distribution_class=TanhNormal,
+            distribution_kwargs={"low": LOW, "high": HIGH},
+        )
+        wm = make_world_model(state_dim=1, action_dim=1, action_spec=env.action_spec)
+        planner = EFEPlanner(
+            env, wm, planning_horizon=4, optim_steps=2, num_candidates=16, top_k=4, policy_prior=actor
+        )
+        self._check(env, planner)
+
+    def test_confident_prior_barely_moves(self, make_world_model):
+        # CHI (Fig. 6.9): a prior with a tiny spread leaves the plan where the prior put it.
+        def prior_fn(obs):
+            return th.full_like(obs, 0.4), th.full_like(obs, 1e-4)
+
+        prior = TensorDictModule(prior_fn, ["observation"], ["loc", "scale"])
+        env, _, planner = _planner(make_world_model, policy_prior=prior)
+        action = planner(env.reset(TensorDict(batch_size=[3])))["action"]
+        expected = LOW + 0.5 * (th.tanh(th.tensor(0.4)) + 1.0) * (HIGH - LOW)
+        th.testing.assert_close(action, th.full_like(action, expected.item()), atol=1e-2, rtol=0)

@@ -1,0 +1,6 @@
+"""TorchRL losses of the active-inference agents: one loss per module, TorchRL style."""
+
+from torchrl_aif.losses.efe import EFELoss
+from torchrl_aif.losses.ensemble_model import EnsembleModelLoss
+
+__all__ = ["EFELoss", "EnsembleModelLoss"]

@@ -1,0 +1,243 @@
+"""Model-predictive planning over expected free energy as a TorchRL planner (thesis §3.4.3, §6.2.2-6.2.3).
+
+:class:`EFEPlanner` is a thin adapter: it pulls plain tensors out of the TensorDict once per call and hands
+them to :class:`aif_core.SequencePlanner` (CEM or mirror-descent refits, eq. 6.21-6.23) with
+:func:`aif_core.score_sequences` (particle propagation and the objective terms of eq. 3.13-3.18) as the score.
+No imagined step creates a TensorDict, which is what makes it faster than rolling out a model env.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch as th
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules.planners import MPCPlannerBase
+
+from aif_core import Objective, PlanResult, SequencePlanner, SequenceScores, score_sequences
+from aif_core.priors import amortised_prior
+from torchrl_aif._utils import check_world_model_specs
+from torchrl_aif.envs import AIFModelEnv
+from torchrl_aif.world_model import EnsembleWorldModel
+
+
+class EFEPlanner(MPCPlannerBase):
+    """MPC planner that maximises an active-inference objective on imagined rollouts.
+
+    Each call plans, for every start state in the batch, a diagonal Gaussian q(pi) over H-step action
+    sequences with :class:`aif_core.SequencePlanner` (``update="cem"`` or ``"mirror"``); candidates are
+    scored by :func:`aif_core.score_sequences` with the :class:`aif_core.Objective` (``"feef"``, ``"efe"``,
+    ``"reward"``, ``"variance"`` or ``"info"``). The first step of the final mean is returned, mapped from
+    the core's [-1, 1] onto the action spec's bounds. Planning is stateless between calls (no warm start),
+    so any batch shape can be planned for. The last :class:`aif_core.PlanResult` is kept in ``last_plan``
+    (e.g. its ``kl_init_final``, the CHI diagnostic of Fig. 6.9).
+
+    **Policy prior** (control as hybrid inference, eq. 6.25): with ``policy_prior`` the initial q is
+    :func:`aif_core.priors.amortised_prior`: the prior is rolled through the world model for H steps from
+    the current state (each imagined state is the mean of the members' mixture prediction under the prior's
+    mean action) and each step's squashed Gaussian is moment-matched to the planner's Gaussian. The prior is
+    called under deterministic exploration on a TensorDict holding only the observation, and
+
+    - if it writes ``prior_loc_key`` and ``prior_scale_key`` (a TanhNormal ``ProbabilisticActor``'s
+      ``"loc"`` and ``"scale"``, with the action spec's bounds as its low/high), they are read as the
+      pre-tanh Gaussian N(loc, scale^2) of an action tanh(u) in [-1, 1];
+    - otherwise its ``prior_action_key`` entry (default: the planner's action key, env units) is the mean
+      and ``init_std`` the spread.
+
+    Args:
+        env (EnvBase): an env that is not batch-locked, giving the observation and action specs (e.g. an
+            :class:`~torchrl_aif.AIFModelEnv`). The action spec must be bounded and continuous.
+        world_model (EnsembleWorldModel, optional): the model to imagine with; defaults to ``env``'s when
+            ``env`` is an :class:`~torchrl_aif.AIFModelEnv`.
+        objective (str or Objective): objective name, or an :class:`aif_core.Objective` for its weights
+            and preference prior. Defaults to ``"feef"``.
+        planning_horizon (int): H. Defaults to 30 (thesis §3.4.6).
+        optim_steps (int): refit iterations I. Defaults to 7.
+        num_candidates (int): candidates N per iteration. Defaults to 700.
+        top_k (int): CEM elites M. Defaults to 70.
+        update (str): ``"cem"`` or ``"mirror"``. Defaults to ``"cem"``.
+        n_particles (int): particles per candidate. Defaults to 1.
+        kappa, beta, momentum, init_std, min_std, kl_tol: see :class:`aif_core.SequencePlanner`.
+        policy_prior (TensorDictModuleBase, optional): the amortised policy initialising q (see above).
+        prior_loc_key, prior_scale_key, prior_action_key (NestedKey): the prior's entries read.
+        generator (torch.Generator, optional): generator of all draws; defaults to torch's global one.
+        action_key (NestedKey): the action entry written. Defaults to ``"action"``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.envs import GymEnv
+        >>> from aif_core import GaussianEnsemble, RewardModel
+        >>> from torchrl_aif import AIFModelEnv, EFEPlanner, EnsembleWorldModel
+        >>> real = GymEnv("Pendulum-v1")
+        >>> world_model = EnsembleWorldModel(
+        ...     GaussianEnsemble(3, 1, ensemble_size=3, hidden_sizes=(16,)),
+        ...     RewardModel(3, 1, hidden_sizes=(16,)),
+        ...     action_spec=real.action_spec,
+        ... )
+        >>> planner = EFEPlanner(
+        ...     AIFModelEnv(world_model, real), objective="feef",
+        ...     planning_horizon=5, optim_steps=2, num_candidates=32, top_k=4,
+        ... )
+        >>> td = planner(TensorDict({"observation": torch.randn(4, 3)}, [4]))
+        >>> td["action"].shape, bool(real.action_spec.is_in(td["action"]))
+        (torch.Size([4, 1]), True)
+    """
+
+    def __init__(
+        self,
+        env: EnvBase,
+        world_model: EnsembleWorldModel | None = None,
+        *,
+        objective: str | Objective = "feef",
+        planning_horizon: int = 30,
+        optim_steps: int = 7,
+        num_candidates: int = 700,
+        top_k: int = 70,
+        update: Literal["cem", "mirror"] = "cem",
+        n_particles: int = 1,
+        kappa: float = 0.0,
+        beta: float = 1.0,
+        momentum: float = 0.0,
+        init_std: float = 1.0,
+        min_std: float = 0.0,
+        kl_tol: float | None = None,
+        policy_prior: TensorDictModuleBase | None = None,
+        prior_loc_key: NestedKey = "loc",
+        prior_scale_key: NestedKey = "scale",
+        prior_action_key: NestedKey | None = None,
+        generator: th.Generator | None = None,
+        action_key: NestedKey = "action",
+    ) -> None:
+        if env.batch_locked:
+            raise ValueError(
+                "Environment is batch_locked. EFEPlanner needs an env that accepts batched inputs of any "
+                "batch size (e.g. an AIFModelEnv)"
+            )
+        if world_model is None:
+            if not isinstance(env, AIFModelEnv):
+                raise ValueError("EFEPlanner needs a world_model unless env is an AIFModelEnv")
+            world_model = env.world_model
+        if not isinstance(world_model, EnsembleWorldModel):
+            raise TypeError(f"world_model must be an EnsembleWorldModel, got {type(world_model).__name__}")
+        objective = Objective(objective) if isinstance(objective, str) else objective
+        if not objective.plans:
+            raise ValueError(f"objective {objective.name!r} does not plan; choose one that scores sequences")
+        # Clear errors now rather than shape errors inside the first rollout.
+        check_world_model_specs(world_model, env.full_observation_spec, env.full_action_spec, action_key)
+        ensemble = world_model.ensemble
+        super().__init__(env=env, action_key=action_key)
+        self.world_model = world_model
+        self.objective = objective
+        self.n_particles = n_particles
+        self.sequence_planner = SequencePlanner(
+            ensemble.action_dim,
+            horizon=planning_horizon,
+            n_candidates=num_candidates,
+            n_iterations=optim_steps,
+            update=update,
+            top_k=top_k,
+            kappa=kappa,
+            beta=beta,
+            momentum=momentum,
+            init_std=init_std,
+            min_std=min_std,
+            kl_tol=kl_tol,
+        )
+        self.policy_prior = policy_prior
+        self.prior_loc_key = prior_loc_key
+        self.prior_scale_key = prior_scale_key
+        self.prior_action_key = action_key if prior_action_key is None else prior_action_key
+        self.generator = generator
+        self.last_plan: PlanResult | None = None
+
+    @property
+    def planning_horizon(self) -> int:
+        return self.sequence_planner.horizon
+
+    def _states(self, tensordict: TensorDictBase) -> tuple[th.Tensor, th.Size]:
+        """Start states (B, S), flattened once from the tensordict, and the batch shape."""
+        obs = tensordict.get(self.world_model.observation_key)
+        return obs.reshape(-1, self.world_model.ensemble.state_dim), obs.shape[:-1]
+
+    def _score_fn(self, states: th.Tensor):
+        """The ``aif_core`` score of (B, N, H, A) core-space candidates from ``states``."""
+        wm = self.world_model
+
+        def score(actions: th.Tensor) -> th.Tensor:
+            return score_sequences(
+                wm.ensemble,
+                wm.core_reward_fn,
+                self.objective,
+                states,
+                actions,
+                self.n_particles,
+                self.generator,
+            ).score
+
+        return score
+
+    @th.no_grad()
+    def score_candidates(self, tensordict: TensorDictBase, actions: th.Tensor) -> SequenceScores:
+        """Scores of given action sequences, exactly as planning computes them.
+
+        :param tensordict: holds the start observations (*batch, S).
+        :param actions: (*batch, N, H, A) sequences in the env's action units.
+        :return: :class:`aif_core.SequenceScores` with (*batch, N) tensors.
+        """
+        states, batch = self._states(tensordict)
+        wm = self.world_model
+        core = wm.scale_action(actions).reshape(states.shape[0], *actions.shape[-3:])
+        scores = score_sequences(
+            wm.ensemble, wm.core_reward_fn, self.objective, states, core, self.n_particles, self.generator
+        )
+        n = actions.shape[-3]
+        return SequenceScores(
+            *(t.reshape(*batch, n) for t in (scores.score, scores.extrinsic, scores.epistemic))
+        )
+
+    @th.no_grad()
+    def prior_moments(self, tensordict: TensorDictBase) -> tuple[th.Tensor, th.Tensor]:
+        """Initial q from the policy prior rolled through the model (eq. 6.25), each (B, H, A) in [-1, 1].
+
+        The rollout and the moment matching are :func:`aif_core.priors.amortised_prior`'s; this method only
+        calls the TensorDict prior on the imagined states.
+        """
+        wm = self.world_model
+        states, _ = self._states(tensordict)
+        deterministic = False
+
+        def policy_fn(s: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+            nonlocal deterministic
+            with set_exploration_type(ExplorationType.DETERMINISTIC):
+                out = self.policy_prior(TensorDict({wm.observation_key: s}, batch_size=s.shape[:1]))
+            loc, scale = out.get(self.prior_loc_key, None), out.get(self.prior_scale_key, None)
+            if loc is not None and scale is not None:
+                return loc, scale
+            # A deterministic prior: its action is a zero-spread pre-squash Gaussian at atanh(action).
+            deterministic = True
+            action = wm.scale_action(out.get(self.prior_action_key)).clamp(-1.0 + 1e-6, 1.0 - 1e-6)
+            return action.atanh(), th.zeros_like(action)
+
+        mean, std = amortised_prior(wm.ensemble, policy_fn, states, self.planning_horizon)
+        if deterministic:
+            std = th.full_like(std, self.sequence_planner.init_std)
+        return mean, std
+
+    def planning(self, tensordict: TensorDictBase) -> th.Tensor:
+        states, batch = self._states(tensordict)
+        if self.policy_prior is not None:
+            init_mean, init_std = self.prior_moments(tensordict)
+        else:
+            init_mean, init_std = self.sequence_planner.initial(states.shape[0], states.device)
+        # Inference mode skips autograd bookkeeping on every op of the H x I imagined steps.
+        with th.inference_mode():
+            result = self.sequence_planner.plan(self._score_fn(states), init_mean, init_std, self.generator)
+        self.last_plan = result
+        # A clone outside inference mode is an ordinary tensor, safe to store and reuse under autograd.
+        action = self.world_model.unscale_action(result.mean[:, 0].clone())
+        return action.reshape(*batch, action.shape[-1])
