@@ -6,7 +6,6 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -15,8 +14,8 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from aif_core import Objective, RewardFn
 from sb3_aif.aif.policies import AIFPolicy, MlpPolicy
+from sb3_aif.common.construction import check_policy_kwargs, resolve_policy_and_env
 from sb3_aif.common.model_learning import check_step, fit_models, replay_transitions
-from sb3_aif.common.spaces import check_spaces
 
 SelfAIF = TypeVar("SelfAIF", bound="AIF")
 
@@ -126,21 +125,10 @@ class AIF(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        if (
-            env is None
-            and not isinstance(policy, type)
-            and not (isinstance(policy, str) and policy in self.policy_aliases)
-        ):
-            policy, env = "MlpPolicy", policy
-        if env is None and _init_setup_model:
-            raise ValueError(f"{type(self).__name__} needs an environment: ('MlpPolicy', env) or (env)")
-        if env is not None:
-            # Checked before SB3 wraps the env, whose own errors for these spaces point elsewhere.
-            env = maybe_make_env(env, verbose)
-            check_spaces(env.observation_space, env.action_space, type(self).__name__)
-        clash = sorted(set(policy_kwargs or {}) & set(_POLICY_ARGUMENTS))
-        if clash:
-            raise ValueError(f"pass {clash} as AIF arguments, not in policy_kwargs")
+        policy, env = resolve_policy_and_env(
+            type(self).__name__, self.policy_aliases, policy, env, verbose, _init_setup_model
+        )
+        check_policy_kwargs(type(self).__name__, policy_kwargs, _POLICY_ARGUMENTS)
         self.objective_config = Objective(
             objective, info_weight, extrinsic_weight, preferred_reward, preferred_reward_std, ig_estimator
         )
