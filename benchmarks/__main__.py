@@ -10,7 +10,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from benchmarks import store
+from benchmarks import progress, store
 from benchmarks.algorithms import ALGORITHMS
 from benchmarks.jobs import Job
 from benchmarks.profiles import PROFILES
@@ -30,6 +30,7 @@ def catalogue() -> str:
             f"  {s.name:<18} {s.description}\n{'':21}tasks {', '.join(s.tasks)}; algorithms "
             f"{', '.join(s.algorithms)}; seeds {', '.join(map(str, s.seeds))}; profile {s.default_profile}"
         )
+        lines += [f"{'':21}{t}: {', '.join(a)}" for t, a in s.task_algorithms.items()]
     lines.append("algorithms:")
     lines += [f"  {a.name:<18} {a.description}" for a in ALGORITHMS.values()]
     lines.append("tasks:")
@@ -58,6 +59,14 @@ def build_parser() -> argparse.ArgumentParser:
             "--threads", type=int, default=None, help="torch threads per job (default cores // jobs)"
         )
         p.add_argument("--device", default=None, help="torch device overriding the profile's")
+        p.add_argument(
+            "--ray",
+            default=None,
+            metavar="ADDRESS",
+            help="run the jobs on a Ray cluster: 'auto' (the one `ray start` made), 'local' (a new "
+            "instance on this machine) or an address; workers must share this checkout and --results-dir",
+        )
+        p.add_argument("--quiet", action="store_true", help="no progress bars (off anyway without a TTY)")
         p.add_argument(
             "--rerun",
             action="store_true",
@@ -108,6 +117,8 @@ def select_jobs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> li
     check("task", args.task, TASKS, suite.tasks)
     check("algorithm", args.algorithm, ALGORITHMS, suite.algorithms)
     jobs = suite.jobs(profile, args.task, args.algorithm, args.seeds)
+    if not jobs:
+        parser.error(f"no jobs: suite {args.suite!r} runs none of those algorithms on those tasks")
     missing = sorted({j.task for j in jobs} - set(PROFILES[profile].tasks))
     if missing:
         parser.error(f"profile {profile!r} has no settings for task(s) {', '.join(missing)}")
@@ -115,23 +126,35 @@ def select_jobs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> li
 
 
 def run_jobs(
-    jobs: list[Job], results_dir: Path, n_workers: int, threads: int | None, device: str | None
+    jobs: list[Job],
+    results_dir: Path,
+    n_workers: int,
+    threads: int | None,
+    device: str | None,
+    ray_address: str | None = None,
+    quiet: bool = False,
 ) -> int:
     """Run the unfinished jobs; print one line per job; return the number that failed."""
     todo = [j for j in jobs if store.job_status(j.path(results_dir)) != "done"]
-    print(
-        f"{len(jobs)} jobs, {len(jobs) - len(todo)} already done, "
-        f"running {len(todo)} with {n_workers} worker(s)"
-    )
+    where = f"on Ray ({ray_address})" if ray_address else f"with {n_workers} worker(s)"
+    print(f"{len(jobs)} jobs, {len(jobs) - len(todo)} already done, running {len(todo)} {where}")
+    show = progress.wanted(quiet)
+    bar = progress.job_bar(len(todo), show)
     start, failed = time.perf_counter(), 0
-    for outcome in make_runner(n_workers, threads).run(todo, results_dir, device):
+    runner = make_runner(n_workers, threads, ray_address, progress=show)
+    for outcome in runner.run(todo, results_dir, device):
         line = f"[{time.perf_counter() - start:7.1f}s] {outcome.status:8} {outcome.job.key}"
         if outcome.status == "finished":
             line += f": {outcome.episodes} episodes in {outcome.wall_time:.1f}s"
-        print(line, flush=True)
+        (bar.write if bar is not None else print)(line)
+        sys.stdout.flush()
+        if bar is not None:
+            bar.update(1)
         if outcome.status == "failed":
             failed += 1
             print(outcome.error, file=sys.stderr)
+    if bar is not None:
+        bar.close()
     print(f"total wall time {time.perf_counter() - start:.1f}s; {failed} failed", flush=True)
     return failed
 
@@ -161,13 +184,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "quick":
         args.suite, args.task, args.algorithm, args.seeds = "quick", None, None, None
     jobs = select_jobs(parser, args)
+    if SUITES[args.suite].kind == "throughput":
+        from benchmarks.throughput_suite import run_throughput
+
+        return run_throughput(jobs[0].profile, args.results_dir, args.threads)
     if args.jobs < 1 or (args.threads is not None and args.threads < 1):
         parser.error(f"--jobs and --threads must be >= 1, got {args.jobs} and {args.threads}")
     if args.rerun:
         for job in jobs:
             if store.job_status(job.path(args.results_dir)) == "done":
                 store.set_aside(job.path(args.results_dir), "previous")
-    failed = run_jobs(jobs, args.results_dir, args.jobs, args.threads, args.device)
+    failed = run_jobs(jobs, args.results_dir, args.jobs, args.threads, args.device, args.ray, args.quiet)
     if args.command == "quick":
         report(args.results_dir, "quick", jobs[0].profile, echo=True)
     return 1 if failed else 0

@@ -8,6 +8,7 @@ adapter object exposing the same ``learn`` and feeding :class:`benchmarks.record
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -49,19 +50,46 @@ def build_aif(
 
 
 def build_sac(env: gym.Env, task: TaskSpec, kwargs: dict[str, Any], seed: int, device: str) -> BaseAlgorithm:
-    """SB3's SAC, with its defaults unless the profile overrides them."""
+    """SB3's SAC, with its defaults unless the profile overrides them (``sac_zoo``: rl-zoo's tuned values)."""
     from stable_baselines3 import SAC
 
     return SAC("MlpPolicy", env, seed=seed, device=device, **kwargs)
+
+
+def build_chi(env: gym.Env, task: TaskSpec, kwargs: dict[str, Any], seed: int, device: str) -> BaseAlgorithm:
+    """sb3_aif.CHI (SAC prior + mirror-descent planner on the learned model, thesis §6.2)."""
+    from sb3_aif import CHI
+
+    return CHI("MlpPolicy", env, seed=seed, device=device, **kwargs)
+
+
+def _variant(name: str, family: str, description: str, objective: str) -> AlgorithmSpec:
+    return AlgorithmSpec(name, family, description, functools.partial(build_aif, objective=objective))
 
 
 ALGORITHMS: dict[str, AlgorithmSpec] = {
     a.name: a
     for a in (
         AlgorithmSpec("aif", "aif", "sb3_aif.AIF, free energy of the expected future (eq. 3.18)", build_aif),
+        _variant("aif-reward", "aif", "AIF scoring the expected reward only (ch. 3.5 baseline)", "reward"),
+        _variant(
+            "aif-variance", "aif", "AIF: reward + transition-model output variance (ch. 3.5)", "variance"
+        ),
+        _variant("aif-info", "aif", "AIF scoring the information gain alone (reward-free, Ant Maze)", "info"),
+        _variant("random", "random", "uniformly random actions (AIF objective 'random', ch. 3.5)", "random"),
+        _variant(
+            "cem-mpc",
+            "cem_mpc",
+            "CEM model-predictive control: AIF objective 'reward' on CHI's model sizes (no policy prior)",
+            "reward",
+        ),
         AlgorithmSpec("sac", "sac", "stable_baselines3.SAC", build_sac),
+        AlgorithmSpec(
+            "sac-zoo",
+            "sac_zoo",
+            "SAC with rl-zoo's tuned MountainCarContinuous-v0 hyperparameters",
+            build_sac,
+        ),
+        AlgorithmSpec("chi", "chi", "sb3_aif.CHI, control as hybrid inference (thesis §6.2)", build_chi),
     )
 }
-
-# Later variants are one line each, e.g. the ch. 3 baselines:
-# AlgorithmSpec("aif-reward", "aif", "...", functools.partial(build_aif, objective="reward")).

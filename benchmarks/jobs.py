@@ -19,7 +19,9 @@ import torch as th
 from benchmarks import store
 from benchmarks.algorithms import ALGORITHMS
 from benchmarks.machine import commit_info, machine_info
+from benchmarks.maze import MazeCoverage
 from benchmarks.profiles import PROFILES
+from benchmarks.progress import episode_bar
 from benchmarks.recording import CoverageGrid, EpisodeRecorder, RecorderCallback, jsonable
 from benchmarks.tasks import TASKS, make_env
 
@@ -67,21 +69,30 @@ class JobOutcome:
     error: str | None = None
 
 
-def run_job(job: Job, results_dir: Path, threads: int | None = None, device: str | None = None) -> JobOutcome:
+def run_job(
+    job: Job,
+    results_dir: Path,
+    threads: int | None = None,
+    device: str | None = None,
+    progress: bool = False,
+) -> JobOutcome:
     """Run ``job`` to completion unless it is already done; exceptions become a ``failed`` outcome.
 
     :param job: the job.
     :param results_dir: root of the results tree.
     :param threads: torch intra-op threads of this process (None: leave torch's setting).
     :param device: torch device overriding the profile's.
+    :param progress: show a progress bar over the job's episodes (on stderr).
     """
     try:
-        return _run_job(job, Path(results_dir), threads, device)
+        return _run_job(job, Path(results_dir), threads, device, progress)
     except Exception:  # one failing job must not take the others down
         return JobOutcome(job, "failed", error=traceback.format_exc())
 
 
-def _run_job(job: Job, results_dir: Path, threads: int | None, device: str | None) -> JobOutcome:
+def _run_job(
+    job: Job, results_dir: Path, threads: int | None, device: str | None, progress: bool
+) -> JobOutcome:
     path = job.path(results_dir)
     status = store.job_status(path)
     if status == "done":
@@ -100,6 +111,8 @@ def _run_job(job: Job, results_dir: Path, threads: int | None, device: str | Non
     coverage = None
     if task.coverage_dims is not None:
         coverage = CoverageGrid(env.observation_space, task.coverage_dims, task.coverage_bins)
+    maze = MazeCoverage.from_env(env) if task.maze_coverage else None
+    bar = episode_bar(job.key, settings.n_episodes) if progress else None
     with store.RecordWriter(path) as writer:
         writer.write(
             dict(
@@ -119,7 +132,7 @@ def _run_job(job: Job, results_dir: Path, threads: int | None, device: str | Non
                 started_at=store.now(),
             )
         )
-        recorder = EpisodeRecorder(writer, job.fields(), coverage, start)
+        recorder = EpisodeRecorder(writer, job.fields(), coverage, start, maze, bar)
         model.learn(settings.total_timesteps, callback=RecorderCallback(recorder), log_interval=1)
         wall = time.perf_counter() - start
         writer.write(
@@ -133,4 +146,6 @@ def _run_job(job: Job, results_dir: Path, threads: int | None, device: str | Non
             )
         )
     env.close()
+    if bar is not None:
+        bar.close()
     return JobOutcome(job, "finished", wall, recorder.episodes)

@@ -22,11 +22,14 @@ class TaskSettings:
     :param action_repeat: raw steps per agent decision.
     :param n_episodes: budget, in full-length episodes: every agent gets ``n_episodes * decisions`` agent
         steps. Episodes that end early (a reached goal) leave room for more episodes.
+    :param env_kwargs: further env-factory arguments that depend on the budget (the point mass' goal
+        change at half the episodes).
     """
 
     episode_steps: int
     action_repeat: int
     n_episodes: int
+    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
 
     @property
     def decisions(self) -> int:
@@ -94,6 +97,45 @@ _CPU_AIF = dict(
     policy_kwargs=dict(net_arch=[64, 64], reward_net_arch=[64, 64]),
 )
 
+#: CHI on a 2-core CPU: AIF's small model, a shorter horizon and fewer candidates per mirror-descent step.
+_CPU_CHI = dict(
+    ensemble_size=5,
+    horizon=15,
+    n_candidates=200,
+    n_iterations=4,
+    n_epochs=30,
+    policy_kwargs=dict(net_arch=[64, 64], model_net_arch=[64, 64], reward_net_arch=[64, 64]),
+)
+
+#: rl-baselines3-zoo's tuned SAC for MountainCarContinuous-v0 (as in the zoo's published model card:
+#: n_timesteps 50000, normalize False); the zoo's learning_starts 0 is kept.
+_ZOO_SAC = dict(
+    learning_rate=3e-4,
+    buffer_size=50_000,
+    batch_size=512,
+    ent_coef=0.1,
+    train_freq=32,
+    gradient_steps=32,
+    gamma=0.9999,
+    tau=0.01,
+    learning_starts=0,
+    use_sde=True,
+    policy_kwargs=dict(log_std_init=-3.67, net_arch=[64, 64]),
+)
+
+#: The random agent is AIF with objective "random": it never plans, so its model is kept tiny.
+_RANDOM = dict(ensemble_size=2, horizon=1, n_candidates=2, top_k=1, n_iterations=1, n_epochs=1)
+
+
+def _model_only(chi: Mapping[str, Any]) -> dict[str, Any]:
+    """CHI's model and planner arguments as AIF arguments (AIF's ``net_arch`` is the ensemble's)."""
+    out = {k: v for k, v in chi.items() if k in ("ensemble_size", "horizon", "n_candidates", "n_iterations",
+                                                  "n_epochs", "learning_rate")}  # fmt: skip
+    arch = chi.get("policy_kwargs", {})
+    out["policy_kwargs"] = dict(net_arch=arch["model_net_arch"], reward_net_arch=arch["reward_net_arch"])
+    return out
+
+
 CPU = Profile(
     name="cpu",
     description="small agents and short budgets that a 2-core CPU finishes in minutes",
@@ -103,9 +145,35 @@ CPU = Profile(
         "mountain_car": TaskSettings(episode_steps=300, action_repeat=3, n_episodes=10),
         "half_cheetah_run": TaskSettings(episode_steps=100, action_repeat=2, n_episodes=20),
         "half_cheetah_flip": TaskSettings(episode_steps=100, action_repeat=2, n_episodes=20),
-        "point_mass": TaskSettings(episode_steps=100, action_repeat=1, n_episodes=20),
+        # The goal moves at half the episodes (thesis Fig. 6.9: at episode 250).
+        "point_mass": TaskSettings(100, 1, n_episodes=20, env_kwargs=dict(goal_change_episode=10)),
+        # 500 raw steps, action repeat 4: 125 decisions (the original code: 1000 raw steps); 20 episodes
+        # cover claim 3's "asymptote in about 20 episodes".
+        "cup_catch": TaskSettings(episode_steps=500, action_repeat=4, n_episodes=20),
+        # 400 raw steps (each 5 MuJoCo frames), action repeat 4: 100 decisions; 35 episodes as Fig. 3.3C.
+        "ant_maze": TaskSettings(episode_steps=400, action_repeat=4, n_episodes=35),
     },
-    hyperparameters={"aif": _CPU_AIF, "sac": {}},
+    hyperparameters={
+        "aif": _CPU_AIF,
+        "aif@cup_catch": dict(info_weight=0.1, horizon=12),
+        "aif@half_cheetah_run": dict(info_weight=0.1, horizon=15),
+        "aif@half_cheetah_flip": dict(info_weight=0.1, horizon=15),
+        "sac": {},
+        "sac_zoo": _ZOO_SAC,
+        "random": _RANDOM,
+        "chi": _CPU_CHI,
+        # CEM-MPC plans with CHI's model sizes and budget, CEM instead of a SAC prior.
+        "cem_mpc": {**_model_only(_CPU_CHI), "top_k": 20},
+    },
+)
+
+_THESIS_CHI = dict(
+    ensemble_size=5,
+    horizon=30,
+    n_candidates=700,
+    n_iterations=7,
+    n_epochs=100,
+    policy_kwargs=dict(model_net_arch=[400, 400, 400], reward_net_arch=[400, 400]),
 )
 
 #: The original code's per-task values (SPEC §5 table): ensemble, hidden width (3 ensemble layers, 2 reward
@@ -121,7 +189,12 @@ THESIS = Profile(
         "half_cheetah_run": TaskSettings(episode_steps=100, action_repeat=2, n_episodes=100),
         "half_cheetah_flip": TaskSettings(episode_steps=100, action_repeat=2, n_episodes=100),
         # Not in the table: the env's default length; 300 episodes span the reward change at 250 (Fig. 6.9).
-        "point_mass": TaskSettings(episode_steps=100, action_repeat=1, n_episodes=300),
+        # Fig. 6.9 moves the goal at episode 250; here it moves at half the episodes, so 500 episodes.
+        "point_mass": TaskSettings(100, 1, n_episodes=500, env_kwargs=dict(goal_change_episode=250)),
+        # Original code: 1000 raw steps, action repeat 4; Fig. 3.2B spans 50 episodes.
+        "cup_catch": TaskSettings(episode_steps=1000, action_repeat=4, n_episodes=50),
+        # AntMaze_UMaze-v5's default 700 raw steps, action repeat 4; Fig. 3.3C: 35 episodes.
+        "ant_maze": TaskSettings(episode_steps=700, action_repeat=4, n_episodes=35),
     },
     hyperparameters={
         # Thesis §3.4.6 defaults: hidden 400, lr 1e-3, 100 epochs, horizon 30, 700/70, 7 iterations.
@@ -148,8 +221,37 @@ THESIS = Profile(
             f"aif@{task}": dict(ensemble_size=15, horizon=15, n_iterations=7, info_weight=0.1)
             for task in ("half_cheetah_run", "half_cheetah_flip")
         },
+        "aif@cup_catch": dict(
+            ensemble_size=10,
+            horizon=12,
+            n_iterations=5,
+            n_candidates=500,
+            top_k=50,
+            info_weight=0.1,
+            policy_kwargs=dict(net_arch=[200, 200, 200], reward_net_arch=[200, 200]),
+        ),
+        "aif@ant_maze": dict(ensemble_size=15, horizon=30, n_iterations=7, n_epochs=200, info_weight=1.0),
         "sac": {},
+        "sac_zoo": _ZOO_SAC,
+        "random": _RANDOM,
+        # Thesis §6.2.5 gives no sizes of its own; the §3.4.6 defaults (hidden 400, horizon 30, 700
+        # candidates, 7 iterations, 100 epochs) for the model and planner, SB3's SAC defaults otherwise.
+        "chi": _THESIS_CHI,
+        "cem_mpc": {**_model_only(_THESIS_CHI), "top_k": 70},
     },
+)
+
+_TEST_CHI = dict(
+    ensemble_size=2,
+    horizon=3,
+    n_candidates=16,
+    n_iterations=2,
+    n_epochs=2,
+    learning_starts=10,
+    batch_size=16,
+    buffer_size=1000,
+    model_batch_size=32,
+    policy_kwargs=dict(net_arch=[16], model_net_arch=[16], reward_net_arch=[16]),
 )
 
 #: Tiny agents and episodes for the test suite: seconds per job, no meaningful numbers.
@@ -157,7 +259,13 @@ TEST = Profile(
     name="test",
     description="tiny agents and 10-decision episodes, for the harness' own tests",
     device="cpu",
-    tasks={"mountain_car": TaskSettings(episode_steps=30, action_repeat=3, n_episodes=30)},
+    tasks={
+        "mountain_car": TaskSettings(episode_steps=30, action_repeat=3, n_episodes=30),
+        "point_mass": TaskSettings(10, 1, n_episodes=4, env_kwargs=dict(goal_change_episode=2)),
+        "half_cheetah_run": TaskSettings(episode_steps=20, action_repeat=2, n_episodes=3),
+        "cup_catch": TaskSettings(episode_steps=40, action_repeat=4, n_episodes=3),
+        "ant_maze": TaskSettings(episode_steps=40, action_repeat=4, n_episodes=3),
+    },
     hyperparameters={
         "aif": dict(
             ensemble_size=2,
@@ -170,6 +278,17 @@ TEST = Profile(
             policy_kwargs=dict(net_arch=[16], reward_net_arch=[16]),
         ),
         "sac": dict(learning_starts=10, batch_size=16, buffer_size=1000, policy_kwargs=dict(net_arch=[16])),
+        "sac_zoo": {
+            **_ZOO_SAC,
+            "buffer_size": 1000,
+            "batch_size": 16,
+            "train_freq": 4,
+            "gradient_steps": 2,
+            "policy_kwargs": dict(log_std_init=-3.67, net_arch=[16]),
+        },  # fmt: skip
+        "random": _RANDOM,
+        "chi": _TEST_CHI,
+        "cem_mpc": {**_model_only(_TEST_CHI), "top_k": 4, "batch_size": 32},
     },
 )
 

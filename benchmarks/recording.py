@@ -16,6 +16,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 
+from benchmarks.maze import MazeCoverage
 from benchmarks.store import RecordWriter
 
 #: Logger keys copied into episode records: SB3 averages ``plan/*`` over the steps since the last dump,
@@ -82,6 +83,8 @@ class EpisodeRecorder:
     :param job_fields: suite, task, algorithm, seed and profile, copied into every record.
     :param coverage: grid to update with every visited state, or None.
     :param start_time: ``time.perf_counter()`` at the job's start; ``wall_time`` counts from it.
+    :param maze: maze coverage to update from ``info["torso_xy"]`` of every step, or None.
+    :param progress: a progress bar (``update(1)`` per episode, ``set_postfix``), or None.
     """
 
     def __init__(
@@ -90,11 +93,15 @@ class EpisodeRecorder:
         job_fields: Mapping[str, Any],
         coverage: CoverageGrid | None = None,
         start_time: float | None = None,
+        maze: MazeCoverage | None = None,
+        progress: Any = None,
     ) -> None:
         self.writer = writer
         self.job_fields = dict(job_fields)
         self.coverage = coverage
         self.start_time = time.perf_counter() if start_time is None else start_time
+        self.maze = maze
+        self.progress = progress
         self.episodes = 0
 
     def on_reset(self, obs: np.ndarray) -> None:
@@ -124,6 +131,10 @@ class EpisodeRecorder:
             for done, info in zip(dones, infos):
                 if done and "terminal_observation" in info:
                     self.coverage.update(np.asarray(info["terminal_observation"])[None])
+        if self.maze is not None:
+            for info in infos:
+                if "torso_xy" in info:
+                    self.maze.update(np.asarray(info["torso_xy"])[None])
         for done, info in zip(dones, infos):
             if not done or "episode" not in info:
                 continue
@@ -142,10 +153,15 @@ class EpisodeRecorder:
             )
             if self.coverage is not None:
                 record["coverage"] = self.coverage.share
+            if self.maze is not None:
+                record["maze_coverage"] = self.maze.share
             for key, value in (extras or {}).items():
                 if isinstance(value, int | float) and math.isfinite(value):
                     record[key] = float(value)
             self.writer.write(record)
+            if self.progress is not None:
+                self.progress.update(1)
+                self.progress.set_postfix_str(f"return {record['return']:.2f}", refresh=False)
 
 
 class RecorderCallback(BaseCallback):

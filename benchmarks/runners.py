@@ -1,9 +1,9 @@
-"""Where jobs run: in this process, or in a local process pool. The seam for other backends.
+"""Where jobs run: in this process, in a local process pool, or on a Ray cluster.
 
 A runner takes jobs and yields a :class:`benchmarks.jobs.JobOutcome` per job as each ends. Jobs are plain
-dataclasses and :func:`benchmarks.jobs.run_job` is a top-level function, so a Ray backend
-(``ray.remote(run_job)`` on a cluster sharing the results directory) is another subclass with the same
-``run``; it is not implemented yet.
+dataclasses and :func:`benchmarks.jobs.run_job` is a top-level function, so :class:`RayRunner` runs
+``ray.remote(run_job)``; its workers must see the same checkout and results directory at the same paths
+(one machine, or a shared file system).
 """
 
 from __future__ import annotations
@@ -17,6 +17,8 @@ from pathlib import Path
 
 from benchmarks.jobs import Job, JobOutcome, run_job
 
+REPO = Path(__file__).resolve().parent.parent
+
 
 class Runner(ABC):
     """Runs jobs and yields their outcomes in completion order."""
@@ -29,12 +31,13 @@ class Runner(ABC):
 class SerialRunner(Runner):
     """One job after another in this process, with all cores for torch."""
 
-    def __init__(self, threads: int | None = None) -> None:
+    def __init__(self, threads: int | None = None, progress: bool = False) -> None:
         self.threads = threads or os.cpu_count() or 1
+        self.progress = progress
 
     def run(self, jobs: Sequence[Job], results_dir: Path, device: str | None = None) -> Iterator[JobOutcome]:
         for job in jobs:
-            yield run_job(job, results_dir, self.threads, device)
+            yield run_job(job, results_dir, self.threads, device, self.progress)
 
 
 class ProcessPoolRunner(Runner):
@@ -55,12 +58,65 @@ class ProcessPoolRunner(Runner):
                     yield JobOutcome(futures[future], "failed", error=repr(exc))
 
 
-def make_runner(n_jobs: int, threads: int | None = None) -> Runner:
-    """A serial runner for one job at a time, else a process pool of ``n_jobs`` workers.
+class RayRunner(Runner):
+    """Each job a Ray task of ``cpus_per_job`` CPUs with ``threads`` torch threads, on the cluster at
+    ``address`` (``"auto"``: the running cluster that ``ray start`` made on this machine, ``"local"``: a
+    new single-machine instance). When Ray is already initialised in this process (a test's local
+    instance) it is used as it is and left running.
 
-    :param n_jobs: jobs at a time.
-    :param threads: torch threads per job; None: the machine's cores // ``n_jobs``.
+    :param address: ``ray.init`` address.
+    :param threads: torch threads per job (default 1: one CPU per job).
+    :param cpus_per_job: Ray CPUs reserved per job (default: ``threads``).
+    """
+
+    def __init__(
+        self, address: str = "auto", threads: int | None = None, cpus_per_job: int | None = None
+    ) -> None:
+        self.address = address
+        self.threads = threads or 1
+        self.cpus_per_job = cpus_per_job or self.threads
+
+    def run(self, jobs: Sequence[Job], results_dir: Path, device: str | None = None) -> Iterator[JobOutcome]:
+        import ray
+
+        owned = not ray.is_initialized()
+        if owned:
+            address = None if self.address == "local" else self.address
+            # The workers import ``benchmarks`` from this checkout, ahead of torchrl's stray package.
+            ray.init(
+                address=address, runtime_env={"env_vars": {"PYTHONPATH": str(REPO)}}, log_to_driver=False
+            )
+        try:
+            remote = ray.remote(num_cpus=self.cpus_per_job)(run_job)
+            pending = {
+                remote.remote(job, str(Path(results_dir).resolve()), self.threads, device): job
+                for job in jobs
+            }
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                job = pending.pop(done[0])
+                try:
+                    yield ray.get(done[0])
+                except Exception as exc:  # a lost worker or node fails its job, not the run
+                    yield JobOutcome(job, "failed", error=repr(exc))
+        finally:
+            if owned:
+                ray.shutdown()
+
+
+def make_runner(
+    n_jobs: int, threads: int | None = None, ray_address: str | None = None, progress: bool = False
+) -> Runner:
+    """A Ray runner when ``ray_address`` is given, a serial runner for one job at a time, else a process
+    pool of ``n_jobs`` workers.
+
+    :param n_jobs: jobs at a time (local runners).
+    :param threads: torch threads per job; None: the machine's cores // ``n_jobs`` (Ray: 1).
+    :param ray_address: ``"auto"``, ``"local"`` or a cluster address.
+    :param progress: episode progress bars (serial runner only: parallel bars would interleave).
     """
     if n_jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {n_jobs}")
-    return SerialRunner(threads) if n_jobs == 1 else ProcessPoolRunner(n_jobs, threads)
+    if ray_address is not None:
+        return RayRunner(ray_address, threads)
+    return SerialRunner(threads, progress) if n_jobs == 1 else ProcessPoolRunner(n_jobs, threads)

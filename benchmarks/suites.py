@@ -1,9 +1,9 @@
-"""Suites: named sets of tasks x algorithms x seeds. Later suites (ch3, ch6, throughput) drop in here."""
+"""Suites: named sets of tasks x algorithms x seeds (SPEC §5-6)."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 
 from benchmarks.jobs import Job
 
@@ -15,9 +15,12 @@ class Suite:
     :param name: registry key, also the top results folder.
     :param description: one line for ``--help``.
     :param tasks: task names (keys of :data:`benchmarks.tasks.TASKS`).
-    :param algorithms: algorithm names (keys of :data:`benchmarks.algorithms.ALGORITHMS`).
+    :param algorithms: algorithm names (keys of :data:`benchmarks.algorithms.ALGORITHMS`): all of the suite.
     :param seeds: seeds of every (task, algorithm) pair.
     :param default_profile: profile used when none is given.
+    :param task_algorithms: task -> the algorithms that run on it, where not all of ``algorithms`` do.
+    :param kind: ``"jobs"`` (one results file per task x algorithm x seed) or ``"throughput"`` (the
+        measurements of :mod:`benchmarks.throughput_suite`, one results file per profile).
     """
 
     name: str
@@ -26,6 +29,12 @@ class Suite:
     algorithms: tuple[str, ...]
     seeds: tuple[int, ...]
     default_profile: str = "cpu"
+    task_algorithms: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    kind: str = "jobs"
+
+    def algorithms_of(self, task: str) -> tuple[str, ...]:
+        """The algorithms that run on ``task``."""
+        return self.task_algorithms.get(task, self.algorithms)
 
     def jobs(
         self,
@@ -38,10 +47,13 @@ class Suite:
         return [
             Job(self.name, task, algorithm, seed, profile)
             for task in tasks or self.tasks
-            for algorithm in algorithms or self.algorithms
+            for algorithm in self.algorithms_of(task)
+            if algorithms is None or algorithm in algorithms
             for seed in (self.seeds if seeds is None else seeds)
         ]
 
+
+_CH3_MODEL_FREE = ("aif", "aif-reward", "aif-variance", "sac")
 
 SUITES: dict[str, Suite] = {
     s.name: s
@@ -52,6 +64,39 @@ SUITES: dict[str, Suite] = {
             tasks=("mountain_car",),
             algorithms=("aif", "sac"),
             seeds=(0, 1, 2),
+        ),
+        Suite(
+            "ch3",
+            "thesis ch. 3.5: AIF's objectives vs SAC on Mountain Car, Cup Catch, Half-Cheetah, Ant Maze "
+            "(claims 1-5; the thesis used 4 seeds on Ant Maze: add --seeds 0 1 2 3)",
+            tasks=("mountain_car", "cup_catch", "half_cheetah_run", "half_cheetah_flip", "ant_maze"),
+            algorithms=(*_CH3_MODEL_FREE, "sac-zoo", "aif-info", "random"),
+            seeds=(0, 1, 2),
+            task_algorithms={
+                "mountain_car": (*_CH3_MODEL_FREE, "sac-zoo"),
+                "cup_catch": _CH3_MODEL_FREE,
+                "half_cheetah_run": ("aif", "sac"),
+                "half_cheetah_flip": ("aif", "sac"),
+                "ant_maze": ("aif-info", "random"),
+            },
+        ),
+        Suite(
+            "ch6",
+            "thesis ch. 6.2.5: CHI on the point mass with a goal change; CHI vs SAC, CEM-MPC, AIF on "
+            "Half-Cheetah run (claims 6-7)",
+            tasks=("point_mass", "half_cheetah_run"),
+            algorithms=("chi", "sac", "cem-mpc", "aif"),
+            seeds=(0, 1, 2),
+            task_algorithms={"point_mass": ("chi",)},
+        ),
+        Suite(
+            "throughput",
+            "planner FLOP/s vs peak, planning share, AIF / CHI / SAC env steps per second, EFEPlanner vs "
+            "TorchRL's CEMPlanner (writes results/throughput/<profile>/throughput.{json,md})",
+            tasks=("half_cheetah_run",),
+            algorithms=("aif", "chi", "sac"),
+            seeds=(0,),
+            kind="throughput",
         ),
     )
 }

@@ -23,6 +23,7 @@ class TaskSpec:
         None for dense rewards without a known maximum.
     :param coverage_dims: observation dimensions of the state-coverage grid (thesis Fig. 3.3), or None.
     :param coverage_bins: cells per coverage dimension.
+    :param maze_coverage: record the share of the maze's free cells visited (:mod:`benchmarks.maze`).
     :param env_kwargs: further arguments of the env factory.
     """
 
@@ -32,6 +33,7 @@ class TaskSpec:
     max_reward: float | None = None
     coverage_dims: tuple[int, ...] | None = None
     coverage_bins: int = 20
+    maze_coverage: bool = False
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)
 
 
@@ -48,6 +50,18 @@ TASKS: dict[str, TaskSpec] = {
         TaskSpec("half_cheetah_run", "sb3_aif/HalfCheetahRun-v0", "Half-Cheetah run (needs mujoco)"),
         TaskSpec("half_cheetah_flip", "sb3_aif/HalfCheetahFlip-v0", "Half-Cheetah flip (needs mujoco)"),
         TaskSpec("point_mass", "sb3_aif/PointMassWall-v0", "2-D point mass through a hole in a wall (CHI)"),
+        TaskSpec(
+            "cup_catch",
+            "benchmarks/CupCatch-v0",
+            "dm_control ball_in_cup catch: reward 1 while the ball is in the cup (needs dm-control, shimmy)",
+            max_reward=1.0,
+        ),
+        TaskSpec(
+            "ant_maze",
+            "benchmarks/AntMazeUMaze-v0",
+            "Ant in gymnasium-robotics' U-maze, no reward; score = maze coverage (needs gymnasium-robotics)",
+            maze_coverage=True,
+        ),
     )
 }
 
@@ -58,11 +72,13 @@ def make_env(task: TaskSpec, settings: TaskSettings) -> gym.Env:
     Every algorithm of a job gets its env from here, so all see the same wrappers.
     """
     import sb3_aif  # noqa: F401  (registers the sb3_aif/... ids)
+    from benchmarks.task_envs import register_task_envs
 
+    register_task_envs()
     env = gym.make(
         task.env_id,
         episode_steps=settings.episode_steps,
         action_repeat=settings.action_repeat,
-        **task.env_kwargs,
+        **{**task.env_kwargs, **settings.env_kwargs},
     )
     return Monitor(env)

@@ -1,0 +1,113 @@
+"""Benchmark-only environments built from third-party suites, with the ``episode_steps`` /
+``action_repeat`` factory signature of the ``sb3_aif/...`` tasks (SPEC §5).
+
+- ``benchmarks/CupCatch-v0``: dm_control ``ball_in_cup`` / ``catch`` through shimmy, the Dict observation
+  (position, velocity) flattened to 8 float32 values; reward 1 while the ball is in the cup (dm_control's);
+  ``info["is_success"]`` is whether the ball is in the cup at that step.
+- ``benchmarks/AntMazeUMaze-v0``: gymnasium-robotics ``AntMaze_UMaze-v5`` without contact forces; the
+  agent observes the ant's own state (the Dict's ``"observation"``, 27 values: torso height, orientation,
+  joint angles and all velocities, not its x, y), gets no reward, always starts in the same cell, and
+  ``info["torso_xy"]`` carries the torso position for the maze coverage (:mod:`benchmarks.maze`).
+"""
+
+from __future__ import annotations
+
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.wrappers import TimeLimit
+
+from sb3_aif.envs.wrappers import ActionRepeat
+
+CUP_CATCH_ID = "benchmarks/CupCatch-v0"
+ANT_MAZE_ID = "benchmarks/AntMazeUMaze-v0"
+
+#: gymnasium-robotics' U-maze with a fixed start ("r") in the top-left corridor and the (unused) goal at
+#: the end of the U ("g"); 1 = wall, 0 = free.
+U_MAZE = [
+    [1, 1, 1, 1, 1],
+    [1, "r", 0, 0, 1],
+    [1, 1, 1, 0, 1],
+    [1, "g", 0, 0, 1],
+    [1, 1, 1, 1, 1],
+]
+
+
+class Float32Observation(gym.ObservationWrapper):
+    """Cast a Box observation to float32 (dm_control reports float64)."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        box = env.observation_space
+        self.observation_space = spaces.Box(
+            box.low.astype(np.float32), box.high.astype(np.float32), dtype=np.float32
+        )
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        return np.asarray(observation, dtype=np.float32)
+
+
+class CupSuccess(gym.Wrapper):
+    """``info["is_success"]``: the ball is in the cup (dm_control's reward is exactly that indicator)."""
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info["is_success"] = float(reward) > 0.0
+        return obs, reward, terminated, truncated, info
+
+
+def make_cup_catch(episode_steps: int = 1000, action_repeat: int = 4) -> gym.Env:
+    """Cup Catch; dm_control's own 1000-step limit ends longer episodes."""
+    import shimmy  # noqa: F401  (registers dm_control/...)
+
+    gym.register_envs(shimmy)
+    env = gym.make("dm_control/ball_in_cup-catch-v0")
+    env = Float32Observation(gym.wrappers.FlattenObservation(env))
+    env = TimeLimit(CupSuccess(env), max_episode_steps=episode_steps)
+    return ActionRepeat(env, action_repeat)
+
+
+class AntState(gym.Wrapper):
+    """The ant's own state as the observation, reward 0, the torso (x, y) in ``info["torso_xy"]``."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        box = env.observation_space["observation"]
+        self.observation_space = spaces.Box(
+            box.low.astype(np.float32), box.high.astype(np.float32), dtype=np.float32
+        )
+
+    def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        info["torso_xy"] = np.asarray(obs["achieved_goal"], dtype=np.float64)
+        return obs["observation"].astype(np.float32), info
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        obs, _, terminated, truncated, info = self.env.step(action)
+        info["torso_xy"] = np.asarray(obs["achieved_goal"], dtype=np.float64)
+        info.pop("success", None)  # reaching the unused goal is not a success of a reward-free task
+        return obs["observation"].astype(np.float32), 0.0, terminated, truncated, info
+
+
+def make_ant_maze(episode_steps: int = 700, action_repeat: int = 4) -> gym.Env:
+    """Reward-free Ant in the U-maze (see the module docstring)."""
+    import gymnasium_robotics
+
+    gym.register_envs(gymnasium_robotics)
+    env = gym.make(
+        "AntMaze_UMaze-v5",
+        maze_map=U_MAZE,
+        include_cfrc_ext_in_observation=False,
+        continuing_task=True,
+        max_episode_steps=episode_steps,
+    )
+    return ActionRepeat(AntState(env), action_repeat)
+
+
+def register_task_envs() -> None:
+    """Register the ids above (idempotent)."""
+    for env_id, factory in ((CUP_CATCH_ID, make_cup_catch), (ANT_MAZE_ID, make_ant_maze)):
+        if env_id not in gym.envs.registry:
+            gym.register(id=env_id, entry_point=f"{__name__}:{factory.__name__}", max_episode_steps=None)
