@@ -14,7 +14,7 @@ from benchmarks import progress, store
 from benchmarks.algorithms import ALGORITHMS
 from benchmarks.jobs import Job
 from benchmarks.profiles import PROFILES
-from benchmarks.report import available, write_report
+from benchmarks.report import available, write_claims, write_report
 from benchmarks.runners import make_runner
 from benchmarks.suites import SUITES
 from benchmarks.tasks import TASKS
@@ -173,6 +173,9 @@ def report(results_dir: Path, suite: str | None, profile: str | None, echo: bool
         if echo:
             print(text)
         print(f"wrote {md} and {png}")
+    for p in sorted({p for _, p in pairs}):
+        path, verdicts = write_claims(results_dir, p)
+        print(f"wrote {path}: " + ", ".join(f"claim {v.claim} {v.verdict}" for v in verdicts))
     return 0
 
 

@@ -124,6 +124,7 @@ def _run_job(
                 decisions_per_episode=settings.decisions,
                 budget_episodes=settings.n_episodes,
                 total_timesteps=settings.total_timesteps,
+                env_kwargs=jsonable({**task.env_kwargs, **settings.env_kwargs}),
                 hyperparameters=jsonable(kwargs),
                 device=str(model.device),
                 torch_threads=th.get_num_threads(),

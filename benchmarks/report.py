@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks import store
+from benchmarks.claims import Verdict, claims_markdown, evaluate
 from benchmarks.stats import bootstrap_ci, iqm, mean_std
 from benchmarks.store import JobRecords
 
@@ -190,46 +191,70 @@ def task_section(task: str, jobs: list[JobRecords]) -> str:
     return "\n".join(lines)
 
 
-def curve(jobs: list[JobRecords], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Episode numbers and the mean, min and max over seeds of ``key`` at each (seeds that reached it)."""
-    series = [[e[key] for e in j.episodes if key in e] for j in jobs]
+def curve(
+    jobs: list[JobRecords], key: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Episode numbers, the mean env steps at each, and the mean, min and max over seeds of ``key`` at each
+    (over the seeds that reached that episode and recorded ``key`` there)."""
+    series = [[(e["env_steps"], e[key]) for e in j.episodes if key in e] for j in jobs]
     length = max((len(s) for s in series), default=0)
     episodes = np.arange(1, length + 1)
     stacked = [[s[i] for s in series if len(s) > i] for i in range(length)]
-    mean = np.array([np.mean(v) for v in stacked])
-    return episodes, mean, np.array([min(v) for v in stacked]), np.array([max(v) for v in stacked])
+    steps = np.array([np.mean([x for x, _ in v]) for v in stacked])
+    values = [[y for _, y in v] for v in stacked]
+    mean = np.array([np.mean(v) for v in values])
+    return episodes, steps, mean, np.array([min(v) for v in values]), np.array([max(v) for v in values])
+
+
+#: Rows of the curves figure: (record key, x axis); a row appears when some job recorded the key.
+CURVE_ROWS = (
+    ("return", "episode"),
+    ("return", "env steps"),
+    ("coverage", "episode"),
+    ("maze_coverage", "episode"),
+    ("plan_amortised_std", "episode"),
+    ("plan_kl_init_final", "episode"),
+    ("plan_iterations", "episode"),
+)
 
 
 def plot_curves(by_task: dict[str, list[JobRecords]], path: Path, title: str) -> None:
-    """Return (and coverage, where recorded) per episode: mean over seeds with a min-max band."""
+    """Return per episode and per env step, coverage (state grid, maze) and CHI's planner statistics,
+    where recorded: mean over seeds with a min-max band; a dotted line marks a goal change."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    keys = ["return"] + (
-        ["coverage"]
-        if any("coverage" in e for js in by_task.values() for j in js for e in j.episodes)
-        else []
-    )
+    recorded = {k for js in by_task.values() for j in js for e in j.episodes for k in e}
+    rows = [(k, x) for k, x in CURVE_ROWS if k in recorded]
     fig, axes = plt.subplots(
-        len(keys), len(by_task), figsize=(5 * len(by_task), 3.2 * len(keys)), squeeze=False
+        len(rows), len(by_task), figsize=(5 * len(by_task), 3.2 * len(rows)), squeeze=False
     )
     for col, (task, jobs) in enumerate(sorted(by_task.items())):
         by_algorithm: dict[str, list[JobRecords]] = defaultdict(list)
         for j in jobs:
             if j.finished:
                 by_algorithm[j.start["algorithm"]].append(j)
-        for row, key in enumerate(keys):
-            ax = axes[row][col]
+        changes = {(j.start.get("env_kwargs") or {}).get("goal_change_episode") for j in jobs if j.start}
+        for row, (key, x_axis) in enumerate(rows):
+            ax, drawn = axes[row][col], False
             for algorithm, algo_jobs in sorted(by_algorithm.items()):
-                x, mean, low, high = curve(algo_jobs, key)
-                if x.size == 0:
+                episodes, steps, mean, low, high = curve(algo_jobs, key)
+                if episodes.size == 0:
                     continue
+                x = steps if x_axis == "env steps" else episodes
                 (line,) = ax.plot(x, mean, marker="o", ms=3, label=f"{algorithm} ({len(algo_jobs)} seeds)")
                 ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2, lw=0)
+                drawn = True
+            if not drawn:
+                ax.axis("off")
+                continue
+            for change in changes - {None}:
+                if x_axis == "episode":
+                    ax.axvline(change + 0.5, color="k", ls=":", lw=1)
             ax.set_title(f"{task}: {key}")
-            ax.set_xlabel("episode")
+            ax.set_xlabel(x_axis)
             ax.set_ylabel(key)
             ax.grid(alpha=0.3)
             ax.legend(fontsize=8)
@@ -237,6 +262,14 @@ def plot_curves(by_task: dict[str, list[JobRecords]], path: Path, title: str) ->
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def write_claims(results_dir: Path, profile: str) -> tuple[Path, list[Verdict]]:
+    """Write ``<results>/claims-<profile>.md`` from every suite's jobs under ``profile``."""
+    verdicts = evaluate(store.load_results(results_dir, None, profile))
+    path = Path(results_dir) / f"claims-{profile}.md"
+    path.write_text(claims_markdown(profile, verdicts))
+    return path, verdicts
 
 
 def write_report(results_dir: Path, suite: str, profile: str) -> tuple[Path, Path, str]:
