@@ -102,7 +102,7 @@ def _run_job(
     if threads is not None:
         th.set_num_threads(threads)
     profile, task, algo = PROFILES[job.profile], TASKS[job.task], ALGORITHMS[job.algorithm]
-    settings = profile.settings(task.name)
+    settings = profile.settings(task.name, job.suite)
     kwargs = profile.algorithm_kwargs(algo.family, task.name)
     device = device or profile.device
     start = time.perf_counter()

@@ -49,7 +49,8 @@ class Profile:
     :param name: registry key.
     :param description: one line for ``--help``.
     :param device: torch device of the agents ("cpu", "auto" for CUDA when present).
-    :param tasks: task name -> settings; a task missing here cannot run under this profile.
+    :param tasks: task name (or ``"suite@task"``, for one suite's budget) -> settings; a task missing here
+        cannot run under this profile.
     :param hyperparameters: ``"family"`` or ``"family@task"`` -> constructor keyword arguments.
     """
 
@@ -59,8 +60,11 @@ class Profile:
     tasks: Mapping[str, TaskSettings]
     hyperparameters: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
-    def settings(self, task: str) -> TaskSettings:
-        """The settings of ``task``; ``KeyError`` with the profile's tasks when it has none."""
+    def settings(self, task: str, suite: str | None = None) -> TaskSettings:
+        """The settings of ``task`` (``"suite@task"`` first, when a suite needs other budgets);
+        ``KeyError`` with the profile's tasks when it has none."""
+        if suite is not None and f"{suite}@{task}" in self.tasks:
+            return self.tasks[f"{suite}@{task}"]
         if task not in self.tasks:
             raise KeyError(
                 f"profile {self.name!r} has no settings for task {task!r} (it has {sorted(self.tasks)})"
@@ -143,13 +147,16 @@ CPU = Profile(
     tasks={
         # 300 raw steps, action repeat 3: 100 decisions per episode (the original code: 500 raw steps).
         "mountain_car": TaskSettings(episode_steps=300, action_repeat=3, n_episodes=10),
-        "half_cheetah_run": TaskSettings(episode_steps=100, action_repeat=2, n_episodes=20),
-        "half_cheetah_flip": TaskSettings(episode_steps=100, action_repeat=2, n_episodes=20),
-        # The goal moves at half the episodes (thesis Fig. 6.9: at episode 250).
-        "point_mass": TaskSettings(100, 1, n_episodes=20, env_kwargs=dict(goal_change_episode=10)),
-        # 500 raw steps, action repeat 4: 125 decisions (the original code: 1000 raw steps); 20 episodes
-        # cover claim 3's "asymptote in about 20 episodes".
-        "cup_catch": TaskSettings(episode_steps=500, action_repeat=4, n_episodes=20),
+        # Claim 2 reads the coverage at episode 20.
+        "ch3@mountain_car": TaskSettings(episode_steps=300, action_repeat=3, n_episodes=20),
+        # The original code's episodes and budget (claim 4: after 100 episodes).
+        "half_cheetah_run": TaskSettings(episode_steps=100, action_repeat=2, n_episodes=100),
+        "half_cheetah_flip": TaskSettings(episode_steps=100, action_repeat=2, n_episodes=100),
+        # The goal moves at half the episodes (thesis Fig. 6.9: at episode 250 of a longer run).
+        "point_mass": TaskSettings(100, 1, n_episodes=100, env_kwargs=dict(goal_change_episode=50)),
+        # The original code's 1000 raw steps, action repeat 4 (250 decisions); 20 episodes cover claim 3's
+        # "asymptote in about 20 episodes".
+        "cup_catch": TaskSettings(episode_steps=1000, action_repeat=4, n_episodes=20),
         # 400 raw steps (each 5 MuJoCo frames), action repeat 4: 100 decisions; 35 episodes as Fig. 3.3C.
         "ant_maze": TaskSettings(episode_steps=400, action_repeat=4, n_episodes=35),
     },

@@ -81,13 +81,11 @@ class RayRunner(Runner):
 
         owned = not ray.is_initialized()
         if owned:
-            address = None if self.address == "local" else self.address
-            # The workers import ``benchmarks`` from this checkout, ahead of torchrl's stray package.
-            ray.init(
-                address=address, runtime_env={"env_vars": {"PYTHONPATH": str(REPO)}}, log_to_driver=False
-            )
+            ray.init(address=None if self.address == "local" else self.address, log_to_driver=False)
         try:
-            remote = ray.remote(num_cpus=self.cpus_per_job)(run_job)
+            # The workers import ``benchmarks`` from this checkout, ahead of torchrl's stray package.
+            env = {"env_vars": {"PYTHONPATH": str(REPO)}}
+            remote = ray.remote(num_cpus=self.cpus_per_job, runtime_env=env)(run_job)
             pending = {
                 remote.remote(job, str(Path(results_dir).resolve()), self.threads, device): job
                 for job in jobs
