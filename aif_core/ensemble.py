@@ -177,6 +177,32 @@ class GaussianEnsemble(nn.Module):
         noise = th.randn(mu.shape, device=mu.device, dtype=mu.dtype, generator=generator)
         return states + self.delta_normalizer.inverse(mu + std * noise)
 
+    def sample_one_member(
+        self, states: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None
+    ) -> th.Tensor:
+        """Draw s_{t+1} from the mixture evaluating only the member each particle uses (E times cheaper).
+
+        For objectives that need no member moments. A random permutation deals the M particles out to the
+        E members in equal shares (the last share padded with repeats that are discarded), so each
+        particle's member is uniform, as in :meth:`sample_next_state`, and every member is one batch of
+        the same batched matmul.
+
+        :param states: (M, S) particle states.
+        :param actions: (M, A) actions in [-1, 1].
+        :param generator: optional torch generator.
+        :return: (M, S) sampled next states in raw units.
+        """
+        n = states.shape[0]
+        share = -(-n // self.ensemble_size)
+        order = th.randperm(n, device=states.device, generator=generator)
+        index = th.cat([order, order[: share * self.ensemble_size - n]]).view(self.ensemble_size, share)
+        mean, logvar = self(states[index], actions[index])
+        noise = th.randn(mean.shape, device=mean.device, dtype=mean.dtype, generator=generator)
+        delta = self.delta_normalizer.inverse(mean + (0.5 * logvar).exp() * noise).reshape(-1, self.state_dim)
+        next_states = th.empty_like(states)
+        next_states[order] = states[order] + delta[:n]
+        return next_states
+
     def bound_penalty(self) -> th.Tensor:
         """PETS' penalty that keeps the learned log-variance bounds tight."""
         return self.max_logvar.sum() - self.min_logvar.sum()

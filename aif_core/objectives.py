@@ -191,6 +191,11 @@ class Objective:
                 raise ValueError(f"{name} must be finite, got {getattr(self, name)}")
 
     @property
+    def uses_members(self) -> bool:
+        """Whether the epistemic value needs every member's moments (else one member per particle will do)."""
+        return self.info_weight != 0 and self.name in ("feef", "efe", "info", "variance")
+
+    @property
     def plans(self) -> bool:
         """Whether actions are planned (every objective but ``random``)."""
         return self.name != "random"
@@ -198,15 +203,16 @@ class Objective:
     def step_values(
         self,
         reward_mean: th.Tensor,
-        mean: th.Tensor,
-        logvar: th.Tensor,
+        mean: th.Tensor | None,
+        logvar: th.Tensor | None,
         generator: th.Generator | None = None,
     ) -> tuple[th.Tensor, th.Tensor]:
         """Unweighted extrinsic and epistemic values of one imagined step.
 
         :param reward_mean: (M,) mean reward f(s_tau, a_tau).
-        :param mean: (E, M, S) member means of the next state, same input state for every member.
-        :param logvar: (E, M, S) member log-variances.
+        :param mean: (E, M, S) member means of the next state, same input state for every member; may be
+            None when :attr:`uses_members` is False.
+        :param logvar: (E, M, S) member log-variances, or None likewise.
         :param generator: random generator for the ``knn`` estimator.
         :return: extrinsic value (M,) and epistemic value (M,).
         """

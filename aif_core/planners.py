@@ -168,7 +168,8 @@ class SequencePlanner:
             scores = score_fn(samples)
             best = scores.max(dim=1).values
             w = self._weights(noise, std, scores)[..., None, None]
-            new_mean = (w * samples).sum(1)
+            # A convex combination of feasible actions, up to rounding: clamp so the bounds hold exactly.
+            new_mean = (w * samples).sum(1).clamp_(-1.0, 1.0)
             new_std = ((w * (samples - new_mean[:, None]).square()).sum(1)).sqrt().clamp_min(self.min_std)
             new_mean = self.momentum * mean + (1 - self.momentum) * new_mean
             new_std = (self.momentum * std + (1 - self.momentum) * new_std).clamp_min(1e-6)

@@ -44,8 +44,13 @@ def imagine_step(
     :param generator: optional random generator.
     :return: next states (M, S), extrinsic values (M,), epistemic values (M,).
     """
-    mean, logvar = ensemble(states, actions)
-    next_states = ensemble.sample_next_state(states, mean, logvar, generator)
+    if objective.uses_members:
+        mean, logvar = ensemble(states, actions)
+        next_states = ensemble.sample_next_state(states, mean, logvar, generator)
+    else:
+        # Reward-only scores need just the mixture draw: evaluate the drawn member alone.
+        mean = logvar = None
+        next_states = ensemble.sample_one_member(states, actions, generator)
     # The reward of step tau is scored on (s_tau, a_tau), the pairing it was trained on (SPEC §1).
     reward = reward_fn(states, actions, next_states)
     extrinsic, epistemic = objective.step_values(reward, mean, logvar, generator)

@@ -166,3 +166,30 @@ def test_reward_model_learns_offset_rewards_as_well_as_centred_ones():
         fit_reward(model, states, actions, centred + offset, n_epochs=20, batch_size=64)
         errors.append((model(states, actions) - centred - offset).abs().mean().item())
     assert errors[1] < 0.01 and errors[1] < 2 * errors[0] + 1e-3
+
+
+@pytest.mark.parametrize("n_rows", [60_000, 60_001])  # divisible by E, and not
+def test_one_member_sampling_draws_from_the_same_mixture(n_rows):
+    th.manual_seed(0)
+    model = GaussianEnsemble(2, 1, ensemble_size=3, hidden_sizes=(8,))
+    with th.no_grad():
+        model.head.bias.normal_(0.0, 1.0)  # members that disagree clearly
+    states = th.tensor([[0.3, -0.2]]).expand(n_rows, 2).contiguous()
+    actions = th.full((n_rows, 1), 0.5)
+    gen = th.Generator().manual_seed(1)
+    all_members = model.sample_next_state(states, *model(states, actions), gen)
+    one_member = model.sample_one_member(states, actions, gen)
+    assert th.isfinite(one_member).all()
+    th.testing.assert_close(one_member.mean(0), all_members.mean(0), atol=0.03, rtol=0)
+    th.testing.assert_close(one_member.std(0), all_members.std(0), atol=0.03, rtol=0.03)
+
+
+def test_reward_objective_rollout_uses_one_member_and_stays_differentiable():
+    th.manual_seed(0)
+    model = GaussianEnsemble(2, 1, ensemble_size=4, hidden_sizes=(8,))
+    states = th.randn(7, 2)
+    actions = (th.rand(7, 1) * 2 - 1).requires_grad_()
+    next_states, ext, epi = imagine_step(model, lambda s, a, n: n[:, 0], Objective("reward"), states, actions)
+    assert next_states.shape == (7, 2) and th.equal(epi, th.zeros(7))
+    ext.sum().backward()
+    assert actions.grad is not None and th.isfinite(actions.grad).all()
