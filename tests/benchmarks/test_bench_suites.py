@@ -1,0 +1,56 @@
+"""The ch3, ch6 and throughput suites: listed in --help, per-task algorithms, unknown names still fail."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from benchmarks.__main__ import main
+from benchmarks.profiles import PROFILES
+from benchmarks.suites import SUITES
+
+
+def test_help_lists_the_new_suites(run_bench: Callable) -> None:
+    result = run_bench("--help")
+    assert result.returncode == 0, result.stderr
+    for name in ("ch3", "ch6", "throughput", "cup_catch", "ant_maze", "cem-mpc", "sac-zoo", "aif-info"):
+        assert name in result.stdout
+    run_help = run_bench("run", "--help")
+    assert "--ray" in run_help.stdout and "--quiet" in run_help.stdout
+
+
+def test_suite_jobs_follow_the_task_algorithms() -> None:
+    jobs = SUITES["ch3"].jobs("cpu")
+    pairs = {(j.task, j.algorithm) for j in jobs}
+    assert ("ant_maze", "aif-info") in pairs and ("ant_maze", "sac") not in pairs
+    assert ("mountain_car", "sac-zoo") in pairs and ("cup_catch", "sac-zoo") not in pairs
+    assert {(j.task, j.algorithm) for j in SUITES["ch6"].jobs("cpu")} >= {("point_mass", "chi")}
+    # Every job of every suite has settings under cpu and thesis.
+    for suite in SUITES.values():
+        for profile in ("cpu", "thesis"):
+            for job in suite.jobs(profile):
+                PROFILES[profile].settings(job.task, job.suite)
+    assert PROFILES["cpu"].settings("mountain_car", "ch3").n_episodes == 20
+    assert PROFILES["cpu"].settings("point_mass", "ch6").env_kwargs["goal_change_episode"] == 50
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["run", "--suite", "ch4"], "unknown suite 'ch4'"),
+        (["run", "--suite", "ch3", "--task", "nope"], "unknown task 'nope'"),
+        (["run", "--suite", "ch6", "--task", "cup_catch"], "not in suite 'ch6'"),
+        (["run", "--suite", "ch3", "--algorithm", "nope"], "unknown algorithm 'nope'"),
+        (["run", "--suite", "ch3", "--task", "ant_maze", "--algorithm", "sac"], "no jobs"),
+    ],
+)
+def test_bad_names_exit_2(
+    args: list[str], message: str, capsys: pytest.CaptureFixture, tmp_path: Path
+) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main([*args, "--results-dir", str(tmp_path)])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
