@@ -194,14 +194,16 @@ def task_section(task: str, jobs: list[JobRecords]) -> str:
 def curve(
     jobs: list[JobRecords], key: str
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Episode numbers, the mean env steps at each, and the mean, min and max over seeds of ``key`` at each
-    (over the seeds that reached that episode and recorded ``key`` there)."""
-    series = [[(e["env_steps"], e[key]) for e in j.episodes if key in e] for j in jobs]
-    length = max((len(s) for s in series), default=0)
-    episodes = np.arange(1, length + 1)
-    stacked = [[s[i] for s in series if len(s) > i] for i in range(length)]
-    steps = np.array([np.mean([x for x, _ in v]) for v in stacked])
-    values = [[y for _, y in v] for v in stacked]
+    """Episode numbers where some seed recorded ``key``, the mean env steps at each, and the mean, min and
+    max over the seeds that recorded ``key`` in that episode (planner statistics start at episode 2)."""
+    by_episode: dict[int, list[tuple[float, float]]] = defaultdict(list)
+    for j in jobs:
+        for e in j.episodes:
+            if key in e:
+                by_episode[e["episode"]].append((e["env_steps"], e[key]))
+    episodes = np.array(sorted(by_episode), dtype=int)
+    steps = np.array([np.mean([x for x, _ in by_episode[i]]) for i in episodes])
+    values = [[y for _, y in by_episode[i]] for i in episodes]
     mean = np.array([np.mean(v) for v in values])
     return episodes, steps, mean, np.array([min(v) for v in values]), np.array([max(v) for v in values])
 
