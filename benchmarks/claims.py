@@ -3,8 +3,9 @@ that turns it into a verdict, ``holds``, ``does not hold`` or ``not run`` (with 
 
 Conventions: only finished jobs count; a statistic is first computed per seed, then averaged over seeds;
 episodes are numbered from 1 and episode 1 of a model-based agent is random data collection, so its
-"single trial" is episode 2. A window "at episode n" is episodes n-4..n; with fewer than n episodes the
-job's last five episodes are used and the evidence says so. Every verdict lists the jobs it used.
+"single trial" is episode 2. A return "at episode n" is the mean over episodes n-4..n, a (cumulative)
+coverage "at episode n" its value after episode n; with fewer than n episodes the job's last episodes are
+used and the evidence says so. "Last 5" is a job's last five episodes. Every verdict lists the jobs it used.
 """
 
 from __future__ import annotations

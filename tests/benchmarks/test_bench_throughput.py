@@ -21,3 +21,17 @@ def test_planner_flops_fields() -> None:
     result = planner_flops(TINY, repeats=2)
     assert len(result["times_s"]) == 2 and len(result["share_per_call"]) == 2
     assert result["flops_best"] >= result["flops_median"] > 0 and result["share_median"] > 0
+
+
+def test_throughput_suite_test_profile(tmp_path) -> None:
+    import json
+
+    from benchmarks.__main__ import main
+
+    assert main(["run", "--suite", "throughput", "--profile", "test", "--results-dir", str(tmp_path)]) == 0
+    result = json.loads((tmp_path / "throughput" / "test" / "steps.json").read_text())
+    assert [r["algorithm"] for r in result["steps"]] == ["aif", "chi", "sac"]
+    assert all(r["steps"] > 0 and r["steps_per_s"] > 0 for r in result["steps"])
+    planners = result["torchrl_planners"]
+    assert planners["available"] is False and planners["reason"] or planners["efe_planner_s"] > 0
+    assert "steps / s" in (tmp_path / "throughput" / "test" / "steps.md").read_text()
