@@ -41,11 +41,15 @@ class AlgorithmSpec:
 def build_aif(
     env: gym.Env, task: TaskSpec, kwargs: dict[str, Any], seed: int, device: str, objective: str = "feef"
 ) -> BaseAlgorithm:
-    """AIF with ``objective``; FEEF and EFE prefer the task's maximum reward (None for dense tasks)."""
+    """AIF with ``objective``; FEEF and EFE prefer the task's maximum reward per decision (None for dense
+    tasks)."""
     from sb3_aif import AIF
 
     if objective in ("feef", "efe"):
-        kwargs = {"preferred_reward": task.max_reward, **kwargs}
+        preferred = task.max_reward
+        if preferred is not None and task.reward_per_raw_step:
+            preferred *= env.get_wrapper_attr("repeat")  # the per-decision maximum
+        kwargs = {"preferred_reward": preferred, **kwargs}
     return AIF("MlpPolicy", env, objective=objective, seed=seed, device=device, **kwargs)
 
 

@@ -270,6 +270,7 @@ TEST = Profile(
         "mountain_car": TaskSettings(episode_steps=30, action_repeat=3, n_episodes=30),
         "point_mass": TaskSettings(10, 1, n_episodes=4, env_kwargs=dict(goal_change_episode=2)),
         "half_cheetah_run": TaskSettings(episode_steps=20, action_repeat=2, n_episodes=3),
+        "half_cheetah_flip": TaskSettings(episode_steps=20, action_repeat=2, n_episodes=3),
         "cup_catch": TaskSettings(episode_steps=40, action_repeat=4, n_episodes=3),
         "ant_maze": TaskSettings(episode_steps=40, action_repeat=4, n_episodes=3),
     },

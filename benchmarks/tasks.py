@@ -21,6 +21,8 @@ class TaskSpec:
     :param description: one line for ``--help``.
     :param max_reward: the task's maximum per-step reward, the mean of FEEF's preference prior (§3.4.5);
         None for dense rewards without a known maximum.
+    :param reward_per_raw_step: ``max_reward`` is per raw step and the action repeat sums it (Cup Catch:
+        up to ``repeat`` per decision); False where reaching it ends the episode (Mountain Car).
     :param coverage_dims: observation dimensions of the state-coverage grid (thesis Fig. 3.3), or None.
     :param coverage_bins: cells per coverage dimension.
     :param maze_coverage: record the share of the maze's free cells visited (:mod:`benchmarks.maze`).
@@ -31,6 +33,7 @@ class TaskSpec:
     env_id: str
     description: str
     max_reward: float | None = None
+    reward_per_raw_step: bool = False
     coverage_dims: tuple[int, ...] | None = None
     coverage_bins: int = 20
     maze_coverage: bool = False
@@ -55,6 +58,7 @@ TASKS: dict[str, TaskSpec] = {
             "benchmarks/CupCatch-v0",
             "dm_control ball_in_cup catch: reward 1 while the ball is in the cup (needs dm-control, shimmy)",
             max_reward=1.0,
+            reward_per_raw_step=True,
         ),
         TaskSpec(
             "ant_maze",
