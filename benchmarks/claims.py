@@ -71,7 +71,8 @@ def window(job: JobRecords, key: str, at: int | None = None, width: int = 5) -> 
     values = [e[key] for e in job.episodes if e.get(key) is not None]
     note = ""
     if at is not None and len(values) < at:
-        note, at = f" (seed {job.start['seed']} has {len(values)} < {at} episodes: its last {width})", None
+        who = f"{job.start['algorithm']} seed {job.start['seed']}"
+        note, at = f" ({who} has {len(values)} < {at} episodes: its last {width})", None
     chunk = values[-width:] if at is None else values[max(0, at - width) : at]
     return float(np.mean(chunk)) if chunk else float("nan"), note
 
@@ -157,13 +158,16 @@ def claim3(idx: Index) -> Verdict:
     if missing:
         return Verdict(3, statement, rule, NOT_RUN, missing, _used(groups))
     at20 = {a: seed_mean(js, lambda j: window(j, "return", 20)[0]) for a, js in groups.items()}
+    notes = "".join(window(j, "return", 20)[1] for js in groups.values() for j in js)
     best = max(at20, key=at20.get)
     ok = at20[best] > 0 and all(v >= SIMILAR_SHARE * at20[best] for v in at20.values())
     last = seed_mean(groups[best], lambda j: window(j, "return")[0])
     if min(len(j.episodes) for j in groups[best]) > 20:
         ok = ok and at20[best] >= SIMILAR_SHARE * last
     evidence = (
-        ", ".join(f"{a} {v:.1f}" for a, v in at20.items()) + f" (episodes 16-20); {best} last 5: {last:.1f}"
+        ", ".join(f"{a} {v:.1f}" for a, v in at20.items())
+        + f" (episodes 16-20); {best} last 5: {last:.1f}"
+        + notes
     )
     return Verdict(3, statement, rule, HOLDS if ok else FAILS, evidence, _used(groups))
 

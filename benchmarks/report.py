@@ -38,6 +38,7 @@ class SeedSummary:
     final_coverage: float | None
     plan_time_ms: float | None
     wall_time: float
+    final_maze_coverage: float | None = None
 
 
 def summarise_seed(job: JobRecords) -> SeedSummary:
@@ -47,6 +48,7 @@ def summarise_seed(job: JobRecords) -> SeedSummary:
     flags = [e["success"] for e in eps if e.get("success") is not None]
     first = next((e["episode"] for e in eps if e.get("success")), None)
     coverage = [e["coverage"] for e in eps if "coverage" in e]
+    maze = [e["maze_coverage"] for e in eps if "maze_coverage" in e]
     planned = [(e["plan_time_ms"], e["length"]) for e in eps if "plan_time_ms" in e]
     # Mean per planned step: episodes weighted by their length.
     plan = sum(t * n for t, n in planned) / sum(n for _, n in planned) if planned else None
@@ -61,6 +63,7 @@ def summarise_seed(job: JobRecords) -> SeedSummary:
         final_coverage=coverage[-1] if coverage else None,
         plan_time_ms=plan,
         wall_time=float(done.get("wall_time", eps[-1]["wall_time"] if eps else 0.0)),
+        final_maze_coverage=maze[-1] if maze else None,
     )
 
 
@@ -94,6 +97,7 @@ def table_rows(by_algorithm: dict[str, list[SeedSummary]]) -> list[dict[str, str
                 "final coverage": _pm([s.final_coverage for s in seeds]),
                 "plan ms / step": _pm([s.plan_time_ms for s in seeds], ".1f"),
                 "wall time s": _pm([s.wall_time for s in seeds], ".0f"),
+                "final maze coverage": _pm([s.final_maze_coverage for s in seeds]),
             }
         )
     return rows
