@@ -81,7 +81,9 @@ class RayRunner(Runner):
 
         owned = not ray.is_initialized()
         if owned:
-            ray.init(address=None if self.address == "local" else self.address, log_to_driver=False)
+            # "local" always starts a new instance (no dashboard); others connect to a running cluster.
+            extra = dict(include_dashboard=False) if self.address == "local" else {}
+            ray.init(address=self.address, log_to_driver=False, **extra)
         try:
             # The workers import ``benchmarks`` from this checkout, ahead of torchrl's stray package.
             env = {"env_vars": {"PYTHONPATH": str(REPO)}}

@@ -25,6 +25,7 @@ def local_ray():
     os.environ.setdefault("RAY_DISABLE_DASHBOARD", "1")
     try:
         ray.init(
+            address="local",  # a new instance, even where another cluster runs on this machine
             num_cpus=1,
             include_dashboard=False,
             _temp_dir=temp,

@@ -54,3 +54,14 @@ def test_bad_names_exit_2(
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
+
+
+def test_progress_bars_only_on_a_terminal(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    from benchmarks import progress
+
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    assert progress.wanted(quiet=False) and not progress.wanted(quiet=True)
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: False)
+    assert not progress.wanted(quiet=False) and progress.job_bar(3, enabled=False) is None
