@@ -100,6 +100,9 @@ def table_rows(by_algorithm: dict[str, list[SeedSummary]]) -> list[dict[str, str
                 "final maze coverage": _pm([s.final_maze_coverage for s in seeds]),
             }
         )
+    if all(r["final maze coverage"] == "–" for r in rows):  # only Ant Maze records it
+        for r in rows:
+            del r["final maze coverage"]
     return rows
 
 
