@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -22,7 +21,6 @@ def local_ray():
     import ray  # an ImportError fails the test: Ray is part of the benchmarks extra
 
     temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")
-    os.environ.setdefault("RAY_DISABLE_DASHBOARD", "1")
     try:
         ray.init(
             address="local",  # a new instance, even where another cluster runs on this machine
