@@ -65,3 +65,19 @@ def test_progress_bars_only_on_a_terminal(monkeypatch: pytest.MonkeyPatch) -> No
     assert progress.wanted(quiet=False) and not progress.wanted(quiet=True)
     monkeypatch.setattr(sys.stderr, "isatty", lambda: False)
     assert not progress.wanted(quiet=False) and progress.job_bar(3, enabled=False) is None
+
+
+@pytest.mark.parametrize("profile", ["cpu", "thesis"])
+def test_every_agent_of_every_suite_builds(profile: str) -> None:
+    from benchmarks.algorithms import ALGORITHMS
+    from benchmarks.tasks import TASKS, make_env
+
+    prof = PROFILES[profile]
+    for suite in SUITES.values():
+        if suite.kind != "jobs":
+            continue
+        for job in suite.jobs(profile, seeds=[0]):
+            task, algorithm = TASKS[job.task], ALGORITHMS[job.algorithm]
+            env = make_env(task, prof.settings(job.task, job.suite))
+            algorithm.build(env, task, prof.algorithm_kwargs(algorithm.family, job.task), 0, "cpu")
+            env.close()
