@@ -140,7 +140,11 @@ def _coverage_claim(n: int, statement: str, idx: Index, task: str, key: str, age
         return Verdict(n, statement, rule, NOT_RUN, reason, _used(groups))
     mine, theirs, notes = result
     ok = mine >= COVERAGE_RATIO * theirs and mine >= theirs + COVERAGE_MARGIN
-    evidence = f"{key} at episode {at}: {agent} {mine:.2f}, {base} {theirs:.2f}{notes}"
+    first = seed_mean(idx[("ch3", task, base)], lambda j: j.episodes[0].get(key, float("nan")))
+    evidence = (
+        f"{key} at episode {at}: {agent} {mine:.2f}, {base} {theirs:.2f}{notes}; {base} after its first "
+        f"(random) episode {first:.2f}"
+    )
     return Verdict(n, statement, rule, HOLDS if ok else FAILS, evidence, _used(groups))
 
 
