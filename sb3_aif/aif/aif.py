@@ -14,8 +14,9 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from aif_core import Objective, RewardFn
 from sb3_aif.aif.policies import AIFPolicy, MlpPolicy
+from sb3_aif.common.acting import PlannedActing
 from sb3_aif.common.construction import check_policy_kwargs, resolve_policy_and_env
-from sb3_aif.common.model_learning import check_step, fit_models, replay_transitions
+from sb3_aif.common.model_learning import fit_models, replay_transitions
 
 SelfAIF = TypeVar("SelfAIF", bound="AIF")
 
@@ -33,7 +34,7 @@ _POLICY_ARGUMENTS = (
 )
 
 
-class AIF(OffPolicyAlgorithm):
+class AIF(PlannedActing, OffPolicyAlgorithm):
     """Active inference: a probabilistic ensemble and CEM over expected free energy (Tschantz 2022, ch. 3).
 
     Each step plans an action sequence that maximises -F~_pi = sum_tau [info_weight * IG_tau -
@@ -199,32 +200,14 @@ class AIF(OffPolicyAlgorithm):
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "reward_fn"]
 
-    def _sample_action(
-        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _random_until(self, learning_starts: int) -> int:
         # Random actions until the models have been fitted once (and learning_starts has passed).
         if self.n_model_fits == 0 or not self.objective_config.plans:
-            learning_starts = self.num_timesteps + 1
-        action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
-        if self.num_timesteps >= learning_starts and self.policy.last_plan:
-            for key, value in self.policy.last_plan.items():
-                self.logger.record_mean(f"plan/{key}", value)
-            self.policy.last_plan = {}
-        return action, buffer_action
+            return self.num_timesteps + 1
+        return learning_starts
 
-    def _store_transition(
-        self,
-        replay_buffer: ReplayBuffer,
-        buffer_action: np.ndarray,
-        new_obs: np.ndarray,
-        reward: np.ndarray,
-        dones: np.ndarray,
-        infos: list[dict[str, Any]],
-    ) -> None:
-        check_step(new_obs, reward, len(dones), self.num_timesteps)
-        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
-        if dones.any():
-            self.policy.reset_plans(th.as_tensor(dones, dtype=th.bool))
+    def _on_dones(self, dones: np.ndarray) -> None:
+        self.policy.reset_plans(th.as_tensor(dones, dtype=th.bool))
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         """Fit the ensemble and the reward model on the whole replay buffer (``gradient_steps`` is unused:

@@ -16,8 +16,9 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 
 from aif_core import Objective, RewardFn
 from sb3_aif.chi.policies import CHIPolicy, MlpPolicy
+from sb3_aif.common.acting import PlannedActing
 from sb3_aif.common.construction import check_policy_kwargs, resolve_policy_and_env
-from sb3_aif.common.model_learning import check_step, fit_models, replay_transitions
+from sb3_aif.common.model_learning import fit_models, replay_transitions
 
 SelfCHI = TypeVar("SelfCHI", bound="CHI")
 
@@ -40,7 +41,7 @@ _POLICY_ARGUMENTS = (
 _MODEL_POLICY_KWARGS = (*_POLICY_ARGUMENTS, "model_net_arch", "reward_net_arch", "model_activation_fn")
 
 
-class CHI(SAC):
+class CHI(PlannedActing, SAC):
     """Control as hybrid inference (Tschantz 2022, §6.2): SAC is amortised inference, a model-based
     mirror-descent planner is iterative inference, and the first sets the initial conditions of the second.
 
@@ -292,29 +293,11 @@ class CHI(SAC):
             self._model_fit_timestep = self._model_fit_episode = 0
         return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
 
-    def _sample_action(
-        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _random_until(self, learning_starts: int) -> int:
         # Random warm-up also lasts until the models have been fitted once (when actions are planned).
         if self.n_model_fits == 0 and self.policy.use_planner:
-            learning_starts = max(learning_starts, self.num_timesteps + 1)
-        self.policy.last_plan = {}
-        action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
-        for key, value in self.policy.last_plan.items():
-            self.logger.record_mean(f"plan/{key}", value)
-        return action, buffer_action
-
-    def _store_transition(
-        self,
-        replay_buffer: ReplayBuffer,
-        buffer_action: np.ndarray,
-        new_obs: np.ndarray,
-        reward: np.ndarray,
-        dones: np.ndarray,
-        infos: list[dict[str, Any]],
-    ) -> None:
-        check_step(new_obs, reward, len(dones), self.num_timesteps)
-        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+            return max(learning_starts, self.num_timesteps + 1)
+        return learning_starts
 
     def _model_fit_due(self) -> bool:
         if self.n_model_fits == 0:
