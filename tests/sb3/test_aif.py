@@ -288,3 +288,28 @@ def test_aif_reaches_the_sparse_mountain_car_goal_within_three_planned_episodes(
     assert any(successes[1:4]), successes
     mean_return, _ = evaluate_policy(model, env, n_eval_episodes=1, deterministic=True)
     assert mean_return == 1.0
+
+
+def test_set_env_and_continue_learning():
+    model = AIF("MlpPolicy", pendulum(), seed=0, **TINY)
+    model.learn(60)
+    model.set_env(pendulum())
+    model.learn(60, reset_num_timesteps=False)
+    assert model.num_timesteps >= 120 and model.n_model_fits >= 2
+    with pytest.raises(ValueError):
+        model.set_env(gym.make("sb3_aif/SparseMountainCar-v0"))
+
+
+def test_warm_start_shifts_the_plan_and_resets_at_episode_ends():
+    model = AIF("MlpPolicy", pendulum(), **TINY)
+    policy = model.policy
+    states = th.randn(2, 3)
+    policy.plan(states)  # learning-time planning keeps the shifted plan
+    warm = policy._warm_start.clone()
+    assert warm.shape == (2, TINY["horizon"], 1) and th.equal(warm[:, -1], th.zeros(2, 1))
+    policy.plan(states, deterministic=True)  # a deterministic plan neither reads nor changes it
+    assert th.equal(policy._warm_start, warm)
+    policy.reset_plans(th.tensor([True, False]))
+    assert th.equal(policy._warm_start[0], th.zeros_like(warm[0])) and th.equal(
+        policy._warm_start[1], warm[1]
+    )
