@@ -95,5 +95,11 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
             build_sac,
         ),
         AlgorithmSpec("chi", "chi", "sb3_aif.CHI, control as hybrid inference (thesis §6.2)", build_chi),
+        AlgorithmSpec(
+            "chi-es",
+            "chi_es",
+            "CHI with adaptive compute: KL early stopping of the iterations (§6.2.6)",
+            build_chi,
+        ),
     )
 }

@@ -169,6 +169,8 @@ CPU = Profile(
         "sac_zoo": _ZOO_SAC,
         "random": _RANDOM,
         "chi": _CPU_CHI,
+        # Adaptive compute (§6.2.6): stop once successive iterates differ by < 5 / n_candidates per dim.
+        "chi_es": {**_CPU_CHI, "kl_tol": 5 / _CPU_CHI["n_candidates"]},
         # CEM-MPC plans with CHI's model sizes and budget, CEM instead of a SAC prior.
         "cem_mpc": {**_model_only(_CPU_CHI), "top_k": 20},
     },
@@ -244,6 +246,7 @@ THESIS = Profile(
         # Thesis §6.2.5 gives no sizes of its own; the §3.4.6 defaults (hidden 400, horizon 30, 700
         # candidates, 7 iterations, 100 epochs) for the model and planner, SB3's SAC defaults otherwise.
         "chi": _THESIS_CHI,
+        "chi_es": {**_THESIS_CHI, "kl_tol": 5 / _THESIS_CHI["n_candidates"]},
         "cem_mpc": {**_model_only(_THESIS_CHI), "top_k": 70},
     },
 )
@@ -296,6 +299,7 @@ TEST = Profile(
         },  # fmt: skip
         "random": _RANDOM,
         "chi": _TEST_CHI,
+        "chi_es": {**_TEST_CHI, "kl_tol": 5 / _TEST_CHI["n_candidates"]},
         "cem_mpc": {**_model_only(_TEST_CHI), "top_k": 4, "batch_size": 32},
     },
 )

@@ -87,7 +87,7 @@ SUITES: dict[str, Suite] = {
             tasks=("point_mass", "half_cheetah_run"),
             algorithms=("chi", "sac", "cem-mpc", "aif"),
             seeds=(0, 1, 2),
-            task_algorithms={"point_mass": ("chi",)},
+            task_algorithms={"point_mass": ("chi", "chi-es")},
         ),
         Suite(
             "throughput",
