@@ -7,7 +7,7 @@ from tensordict import TensorDict
 from torchrl.envs import GymEnv
 
 from sb3_aif import AIF
-from sb3_aif.aif.policies import DETERMINISTIC_SEED
+from sb3_aif.common.planning import DETERMINISTIC_SEED
 from torchrl_aif import AIFModelEnv, EFEPlanner, EnsembleWorldModel
 
 HORIZON, CANDIDATES, TOP_K, ITERATIONS = 5, 32, 4, 3

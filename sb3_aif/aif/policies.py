@@ -21,17 +21,13 @@ from aif_core import (
     RewardFn,
     RewardModel,
     SequencePlanner,
-    score_sequences,
     shift_plan,
 )
 from aif_core.rollout import SequenceScores
-
-#: Seed of the generator behind ``predict(..., deterministic=True)``: the same observation and weights
-#: always give the same action, also after save/load.
-DETERMINISTIC_SEED = 0
+from sb3_aif.common.planning import ModelScoring
 
 
-class AIFPolicy(BasePolicy):
+class AIFPolicy(ModelScoring, BasePolicy):
     """Planning policy over a probabilistic ensemble and a reward model (thesis ch. 3, Algorithm 1).
 
     ``predict(obs, deterministic=False)`` (used while learning) warm-starts each plan from the previous
@@ -118,19 +114,6 @@ class AIFPolicy(BasePolicy):
         )
         return data
 
-    @property
-    def reward(self) -> RewardFn:
-        """The reward function used in imagination: the user's, or the learned model's mean."""
-        return self.reward_fn if self.reward_fn is not None else self.reward_model
-
-    def score_sequences(
-        self, states: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None
-    ) -> SequenceScores:
-        """Score (B, N, H, A) scaled action sequences from (B, S) states with this policy's models."""
-        return score_sequences(
-            self.ensemble, self.reward, self.objective, states, actions, self.n_particles, generator
-        )
-
     def reset_plans(self, mask: th.Tensor | None = None) -> None:
         """Forget the warm start of the environments in ``mask`` (all when None), e.g. at episode ends."""
         if self._warm_start is None or mask is None:
@@ -145,11 +128,9 @@ class AIFPolicy(BasePolicy):
         if not self.objective.plans:
             return th.rand(n_batch, self.planner.action_dim, device=states.device) * 2 - 1
         start = time.perf_counter()
-        generator = None
+        generator = self.planning_generator(deterministic, states.device)
         init_mean, _ = self.planner.initial(n_batch, states.device)
-        if deterministic:
-            generator = th.Generator(device=states.device).manual_seed(DETERMINISTIC_SEED)
-        elif self._warm_start is not None and self._warm_start.shape[0] == n_batch:
+        if not deterministic and self._warm_start is not None and self._warm_start.shape[0] == n_batch:
             init_mean = self._warm_start
         last: list[SequenceScores] = []
 

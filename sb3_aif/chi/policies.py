@@ -21,13 +21,11 @@ from stable_baselines3.sac.policies import SACPolicy
 from torch import nn
 
 from aif_core import GaussianEnsemble, Objective, PlanResult, RewardFn, RewardModel, SequencePlanner
-from aif_core import score_sequences as core_score_sequences
 from aif_core.priors import amortised_prior
-from aif_core.rollout import SequenceScores
-from sb3_aif.aif.policies import DETERMINISTIC_SEED
+from sb3_aif.common.planning import ModelScoring
 
 
-class CHIPolicy(SACPolicy):
+class CHIPolicy(ModelScoring, SACPolicy):
     """SAC's policy (actor and critics, unchanged) holding a probabilistic ensemble, a reward model and a
     mirror-descent planner initialised by the actor (control as hybrid inference, thesis §6.2.3).
 
@@ -205,11 +203,6 @@ class CHIPolicy(SACPolicy):
         return data
 
     @property
-    def reward(self) -> RewardFn:
-        """The reward function used in imagination: the user's, or the learned model's mean."""
-        return self.reward_fn if self.reward_fn is not None else self.reward_model
-
-    @property
     def plans(self) -> bool:
         """Whether ``predict`` plans: the planner is on and the models have been fitted."""
         return self.use_planner and int(self.n_model_fits) > 0
@@ -229,14 +222,6 @@ class CHIPolicy(SACPolicy):
     def amortised_prior(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Initial q(a_{t:T}) of the planner, each (B, H, A): the actor rolled through the ensemble (6.25)."""
         return amortised_prior(self.ensemble, self.policy_moments, states, self.planner.horizon)
-
-    def score_sequences(
-        self, states: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None
-    ) -> SequenceScores:
-        """Score (B, N, H, A) scaled action sequences from (B, S) states with this policy's models."""
-        return core_score_sequences(
-            self.ensemble, self.reward, self.objective, states, actions, self.n_particles, generator
-        )
 
     def planned_mask(self, init_std: th.Tensor) -> th.Tensor:
         """(B,) which states are planned: all, or with ``std_tol`` those whose mean amortised spread is not
@@ -288,9 +273,7 @@ class CHIPolicy(SACPolicy):
     def plan(self, states: th.Tensor, deterministic: bool = False) -> th.Tensor:
         """First mean action, in [-1, 1]^A, of the CHI plan for each of the (B, S) states (Algorithm 3)."""
         start = time.perf_counter()
-        generator = None
-        if deterministic:
-            generator = th.Generator(device=states.device).manual_seed(DETERMINISTIC_SEED)
+        generator = self.planning_generator(deterministic, states.device)
         prior_mean, prior_std = self.amortised_prior(states)
         result = self.iterate(states, prior_mean, prior_std, generator)
         self.last_plan = {
