@@ -226,6 +226,9 @@ CURVE_ROWS = (
     ("plan_iterations", "episode"),
 )
 
+#: Keys plotted on a symmetric log scale: a collapsed plan makes KL(initial || final) span many decades.
+LOG_SCALE_KEYS = frozenset({"plan_kl_init_final"})
+
 
 def plot_curves(by_task: dict[str, list[JobRecords]], path: Path, title: str) -> None:
     """Return per episode and per env step, coverage (state grid, maze) and CHI's planner statistics,
@@ -265,6 +268,8 @@ def plot_curves(by_task: dict[str, list[JobRecords]], path: Path, title: str) ->
             ax.set_title(f"{task}: {key}")
             ax.set_xlabel(x_axis)
             ax.set_ylabel(key)
+            if key in LOG_SCALE_KEYS:
+                ax.set_yscale("symlog", linthresh=1.0)
             ax.grid(alpha=0.3)
             ax.legend(fontsize=8)
     fig.suptitle(f"{title} (mean over seeds, band: min-max)")
