@@ -67,6 +67,13 @@ def summarise_seed(job: JobRecords) -> SeedSummary:
     )
 
 
+def _first_success(seed: SeedSummary) -> str:
+    """The episode of first success, ``never``, or a dash where the task records no success."""
+    if seed.first_success is not None:
+        return str(seed.first_success)
+    return "never" if seed.success_rate is not None else "–"
+
+
 def _pm(values: Sequence[float | None], fmt: str = ".2f") -> str:
     """``mean ± std`` of the non-None values, or a dash."""
     x = [v for v in values if v is not None]
@@ -88,9 +95,7 @@ def table_rows(by_algorithm: dict[str, list[SeedSummary]]) -> list[dict[str, str
                 "algorithm": algorithm,
                 "seeds": ", ".join(str(s.seed) for s in seeds),
                 "episodes": ", ".join(str(s.episodes) for s in seeds),
-                "first success (episode, per seed)": ", ".join(
-                    "never" if s.first_success is None else str(s.first_success) for s in seeds
-                ),
+                "first success (episode, per seed)": ", ".join(_first_success(s) for s in seeds),
                 "return / episode": _pm(returns),
                 "IQM [95% CI]": f"{iqm(returns):.2f} [{low:.2f}, {high:.2f}]",
                 "success rate": _pm([s.success_rate for s in seeds]),
@@ -182,12 +187,13 @@ def task_section(task: str, jobs: list[JobRecords]) -> str:
             for s in (j.start for j in jobs if j.start)
         ]
     )
+    has_goal = any(e.get("success") is not None for j in jobs for e in j.episodes)
     lines = [f"## {task}", ""]
     for env_id, raw, repeat, decisions, budget, steps in settings:
         lines.append(
             f"`{env_id}`: episodes of {raw} raw steps, action repeat {repeat} ({decisions} decisions); "
-            f"budget {budget} full-length episodes = {steps} env steps (decisions) per job; an episode "
-            "ends early at the goal, leaving room for more episodes."
+            f"budget {budget} full-length episodes = {steps} env steps (decisions) per job"
+            + ("; an episode ends early at the goal, leaving room for more episodes." if has_goal else ".")
         )
     seeds = sorted({j.start["seed"] for j in finished})
     lines += ["", f"Seeds: {', '.join(map(str, seeds)) or 'none finished'}.", ""]

@@ -21,7 +21,8 @@ SYNTHETIC = {
 }
 
 
-def write_synthetic(results_dir: Path, finished: bool = True) -> None:
+def write_synthetic(results_dir: Path, finished: bool = True, goal: bool = True) -> None:
+    """The SYNTHETIC jobs; ``goal=False`` records ``success=None``, as tasks without a goal do."""
     for (algorithm, seed), episodes in SYNTHETIC.items():
         fields = dict(suite="quick", task="mountain_car", algorithm=algorithm, seed=seed, profile="test")
         path = results_dir / "quick" / "test" / "mountain_car" / algorithm / f"seed{seed}.jsonl"
@@ -34,7 +35,12 @@ def write_synthetic(results_dir: Path, finished: bool = True) -> None:
             )  # fmt: skip
             for i, (ret, success) in enumerate(episodes, start=1):
                 record = dict(
-                    type="episode", **fields, episode=i, env_steps=10 * i, success=success, length=10
+                    type="episode",
+                    **fields,
+                    episode=i,
+                    env_steps=10 * i,
+                    success=success if goal else None,
+                    length=10,
                 )
                 record.update({"return": ret, "wall_time": float(i), "coverage": 0.1 * i})
                 if algorithm == "aif" and i > 1:
@@ -62,6 +68,18 @@ def test_report_tables_and_png(results_dir: Path) -> None:
     assert cells[7] == "0.30 ± 0.00" and cells[8] == "5.0 ± 0.0"
     assert not any(line.startswith("| sac") for line in text.splitlines())  # unfinished: not counted
     assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("goal", [True, False])
+def test_report_first_success_only_for_tasks_with_a_goal(results_dir: Path, goal: bool) -> None:
+    write_synthetic(results_dir, goal=goal)
+    assert main(["report", "--results-dir", str(results_dir)]) == 0
+    text = (results_dir / "quick" / "test" / "report.md").read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| sac"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[3] == ("never, never" if goal else "–, –")
+    assert cells[6] == ("0.00 ± 0.00" if goal else "–")
+    assert ("an episode ends early at the goal" in text) is goal
 
 
 def test_summarise_seed_first_success_and_plan_time(results_dir: Path) -> None:
