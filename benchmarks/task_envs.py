@@ -5,9 +5,11 @@
   (position, velocity) flattened to 8 float32 values; reward 1 while the ball is in the cup (dm_control's);
   ``info["is_success"]`` is whether the ball is in the cup at that step.
 - ``benchmarks/AntMazeUMaze-v0``: gymnasium-robotics ``AntMaze_UMaze-v5`` without contact forces; the
-  agent observes the ant's own state (the Dict's ``"observation"``, 27 values: torso height, orientation,
-  joint angles and all velocities, not its x, y), gets no reward, always starts in the same cell, and
-  ``info["torso_xy"]`` carries the torso position for the maze coverage (:mod:`benchmarks.maze`).
+  agent observes the torso's (x, y) followed by the ant's own state (the Dict's ``"observation"``: torso
+  height, orientation, joint angles and all velocities), 29 values as in the thesis (S in R^29, §3.4.7):
+  without x, y its model could not tell where in the maze it is, so information gain could not drive maze
+  exploration. It gets no reward, always starts in the same cell, and ``info["torso_xy"]`` carries the
+  torso position for the maze coverage (:mod:`benchmarks.maze`).
 """
 
 from __future__ import annotations
@@ -70,25 +72,32 @@ def make_cup_catch(episode_steps: int = 1000, action_repeat: int = 4) -> gym.Env
 
 
 class AntState(gym.Wrapper):
-    """The ant's own state as the observation, reward 0, the torso (x, y) in ``info["torso_xy"]``."""
+    """Observation: torso (x, y), then the ant's own state; reward 0; ``info["torso_xy"]``: the (x, y)."""
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
-        box = env.observation_space["observation"]
+        xy, own = env.observation_space["achieved_goal"], env.observation_space["observation"]
         self.observation_space = spaces.Box(
-            box.low.astype(np.float32), box.high.astype(np.float32), dtype=np.float32
+            np.concatenate([xy.low, own.low]).astype(np.float32),
+            np.concatenate([xy.high, own.high]).astype(np.float32),
+            dtype=np.float32,
         )
+
+    @staticmethod
+    def _split(obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        xy = np.asarray(obs["achieved_goal"], dtype=np.float64)
+        return np.concatenate([xy, obs["observation"]]).astype(np.float32), xy
 
     def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict[str, Any]]:
         obs, info = self.env.reset(**kwargs)
-        info["torso_xy"] = np.asarray(obs["achieved_goal"], dtype=np.float64)
-        return obs["observation"].astype(np.float32), info
+        state, info["torso_xy"] = self._split(obs)
+        return state, info
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         obs, _, terminated, truncated, info = self.env.step(action)
-        info["torso_xy"] = np.asarray(obs["achieved_goal"], dtype=np.float64)
+        state, info["torso_xy"] = self._split(obs)
         info.pop("success", None)  # reaching the unused goal is not a success of a reward-free task
-        return obs["observation"].astype(np.float32), 0.0, terminated, truncated, info
+        return state, 0.0, terminated, truncated, info
 
 
 def make_ant_maze(episode_steps: int = 700, action_repeat: int = 4) -> gym.Env:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from benchmarks import store
 from benchmarks.jobs import Job, run_job
 
@@ -34,3 +36,21 @@ def test_chi_point_mass_statistics(results_dir: Path) -> None:
     assert start["env_kwargs"] == {"goal_change_episode": 2}
     planned = [e for e in episodes if "plan_amortised_std" in e]
     assert planned and all({"plan_kl_init_final", "plan_iterations"} <= set(e) for e in planned)
+
+
+def test_ant_maze_observes_torso_position_first() -> None:
+    """29 values as in the thesis: the torso (x, y) that the coverage counts, then the ant's own 27."""
+    import gymnasium as gym
+
+    from benchmarks.task_envs import ANT_MAZE_ID, register_task_envs
+
+    register_task_envs()
+    env = gym.make(ANT_MAZE_ID, episode_steps=8, action_repeat=4)
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.shape == (29,) and obs.shape == (29,) and obs.dtype == np.float32
+    np.testing.assert_allclose(obs[:2], info["torso_xy"], rtol=1e-6)
+    for _ in range(2):
+        obs, reward, _, _, info = env.step(env.action_space.sample())
+        np.testing.assert_allclose(obs[:2], info["torso_xy"], rtol=1e-6)
+        assert reward == 0.0 and env.observation_space.contains(obs)
+    env.close()
