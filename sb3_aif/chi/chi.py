@@ -107,7 +107,9 @@ class CHI(PlannedActing, SAC):
     :param n_iterations: most mirror-descent iterations I per step.
     :param n_particles: trajectory samples P per sequence.
     :param kappa: entropy weight kappa of eq. 6.22 (0: MPPI).
-    :param beta: inverse step size beta of eq. 6.22 (> 0): weights exp(R_k / beta).
+    :param beta: inverse step size beta of eq. 6.22 (> 0): weights exp(R_k / beta). Set it on the scale of
+        the imagined-return differences between candidates: far below them the weights pick one candidate
+        and the plan collapses onto it (on Half-Cheetah run, beta=1 did; see the README's results).
     :param momentum: share of the previous mean and std kept at each refit.
     :param kl_tol: stop iterating once KL(q_i || q_{i-1}) per dimension is below this; None: never. Keep it
         well above the sampling floor 1 / n_candidates (e.g. 5 / n_candidates).
