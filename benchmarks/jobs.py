@@ -4,7 +4,8 @@ Resuming: a job whose file ends with a ``done`` record is skipped. A job without
 SB3 cannot resume an agent mid-episode exactly (optimiser, replay buffer, RNG and env state), so such a job
 is restarted from scratch after its partial file is moved aside (``seed0.jsonl.partial-1``, ...): a
 finished result is never duplicated or overwritten, and a killed run loses the job's progress but no
-record already written.
+record already written. A job runs under a lock (:func:`benchmarks.store.job_lock`): a second ``run`` over
+the same results tree reports it as failed (busy) instead of restarting it under the first one's feet.
 """
 
 from __future__ import annotations
@@ -85,7 +86,10 @@ def run_job(
     :param progress: show a progress bar over the job's episodes (on stderr).
     """
     try:
-        return _run_job(job, Path(results_dir), threads, device, progress)
+        with store.job_lock(job.path(results_dir)):
+            return _run_job(job, Path(results_dir), threads, device, progress)
+    except store.JobBusyError as exc:
+        return JobOutcome(job, "failed", error=f"{job.key}: {exc}")
     except Exception:  # one failing job must not take the others down
         return JobOutcome(job, "failed", error=traceback.format_exc())
 

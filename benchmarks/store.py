@@ -7,13 +7,20 @@ finished episode, written and fsync'ed when the episode ends, and a final ``done
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import json
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any
+
+try:
+    import fcntl
+except ImportError:  # Windows
+    fcntl = None  # type: ignore[assignment]
 
 
 def now() -> str:
@@ -51,6 +58,31 @@ def set_aside(path: Path, label: str = "partial") -> Path:
         n += 1
     path.rename(target)
     return target
+
+
+class JobBusyError(RuntimeError):
+    """Another process holds the job's lock: it is running that job now."""
+
+
+@contextlib.contextmanager
+def job_lock(path: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``<job file>.lock`` while a job runs, or raise :class:`JobBusyError`.
+
+    Two ``run`` commands over one results tree would otherwise both take an unfinished job, and the second
+    would set aside the file the first is still writing. The lock is an ``flock`` (released by the kernel
+    when its holder dies, so a killed run never leaves a stale lock); the lock file stays, as deleting it
+    would race with a process opening it. Platforms without ``fcntl`` (Windows) run unlocked.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lock = path.with_name(f"{path.name}.lock")
+    with open(lock, "a") as f:
+        if fcntl is not None:
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise JobBusyError(f"another process is running this job (it holds {lock})") from None
+        yield
 
 
 class RecordWriter:

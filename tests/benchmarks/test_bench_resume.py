@@ -12,6 +12,7 @@ from pathlib import Path
 
 from benchmarks import store
 from benchmarks.__main__ import main
+from benchmarks.jobs import Job, run_job
 
 ARGS = (
     "run",
@@ -90,4 +91,15 @@ def test_rerun_keeps_the_previous_result(results_dir: Path) -> None:
     first = path.read_bytes()
     assert main([*args, "--rerun"]) == 0
     assert path.with_name("seed0.jsonl.previous-1").read_bytes() == first
+    assert store.job_status(path) == "done" and [j.path for j in store.load_results(results_dir)] == [path]
+
+
+def test_a_job_another_process_runs_is_reported_busy_not_restarted(results_dir: Path) -> None:
+    job = Job("quick", "mountain_car", "sac", 0, "test")
+    path = job.path(results_dir)
+    with store.job_lock(path):  # stands in for a second `run` that is running this job now
+        outcome = run_job(job, results_dir, threads=1)
+        assert outcome.status == "failed" and "another process is running this job" in outcome.error
+        assert not path.exists() and not list(path.parent.glob("*.partial-*"))
+    assert run_job(job, results_dir, threads=1).status == "finished"  # the lock is gone with its holder
     assert store.job_status(path) == "done" and [j.path for j in store.load_results(results_dir)] == [path]
