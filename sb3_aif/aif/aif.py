@@ -16,7 +16,6 @@ from aif_core import Objective, RewardFn
 from sb3_aif.aif.policies import AIFPolicy, MlpPolicy
 from sb3_aif.common.acting import PlannedActing
 from sb3_aif.common.construction import check_policy_kwargs, resolve_policy_and_env
-from sb3_aif.common.model_learning import fit_models, replay_transitions
 
 SelfAIF = TypeVar("SelfAIF", bound="AIF")
 
@@ -215,19 +214,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         if not self.objective_config.plans:
             return
         self.policy.set_training_mode(True)
-        transitions = replay_transitions(self.replay_buffer, self.device, self._vec_normalize_env)
-        lr = self.lr_schedule(self._current_progress_remaining)
-        fit_models(
-            self.policy.ensemble,
-            self.policy.reward_model,
-            transitions,
-            self.logger,
-            self.n_epochs,
-            batch_size,
-            lr,
-            self.holdout_ratio,
-            self.cold_start,
-        )
+        self._fit_world_models(batch_size, self.lr_schedule(self._current_progress_remaining))
         self.policy.set_training_mode(False)
         self.n_model_fits += 1
         self.logger.record("train/n_model_fits", self.n_model_fits)

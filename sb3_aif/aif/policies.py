@@ -16,10 +16,8 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from aif_core import (
-    GaussianEnsemble,
     Objective,
     RewardFn,
-    RewardModel,
     SequencePlanner,
     shift_plan,
 )
@@ -76,19 +74,15 @@ class AIFPolicy(ModelScoring, BasePolicy):
         self.activation_fn = activation_fn
         self.ensemble_size = ensemble_size
         self.objective = Objective() if objective is None else objective
-        self.n_particles = n_particles
         self.momentum = momentum
-        self.reward_fn = reward_fn
         state_dim, action_dim = observation_space.shape[0], action_space.shape[0]
-        self.ensemble = GaussianEnsemble(state_dim, action_dim, ensemble_size, self.net_arch, activation_fn)
-        self.reward_model = (
-            None if reward_fn is not None else RewardModel(state_dim, action_dim, self.reward_net_arch)
-        )
+        self._build_models(
+            state_dim, action_dim, ensemble_size, self.net_arch, activation_fn, self.reward_net_arch,
+            reward_fn, n_particles,
+        )  # fmt: skip
         self.planner = SequencePlanner(
             action_dim, horizon, n_candidates, n_iterations, "cem", top_k, momentum=momentum
         )
-        if n_particles < 1:
-            raise ValueError(f"n_particles must be >= 1, got {n_particles}")
         self._warm_start: th.Tensor | None = None
         #: Statistics of the last plan (time, best candidate's extrinsic and epistemic values), for logging.
         self.last_plan: dict[str, float] = {}

@@ -18,7 +18,6 @@ from aif_core import Objective, RewardFn
 from sb3_aif.chi.policies import CHIPolicy, MlpPolicy
 from sb3_aif.common.acting import PlannedActing
 from sb3_aif.common.construction import check_policy_kwargs, resolve_policy_and_env
-from sb3_aif.common.model_learning import fit_models, replay_transitions
 
 SelfCHI = TypeVar("SelfCHI", bound="CHI")
 
@@ -316,18 +315,7 @@ class CHI(PlannedActing, SAC):
             self._logger = Logger(folder=None, output_formats=[])
         lr = self.model_learning_rate
         lr = lr(self._current_progress_remaining) if callable(lr) else lr
-        transitions = replay_transitions(self.replay_buffer, self.device, self._vec_normalize_env)
-        fit_models(
-            self.policy.ensemble,
-            self.policy.reward_model,
-            transitions,
-            self.logger,
-            self.n_epochs,
-            self.model_batch_size,
-            lr,
-            self.holdout_ratio,
-            self.cold_start,
-        )
+        self._fit_world_models(self.model_batch_size, lr)
         self.policy.n_model_fits += 1
         self._model_fit_timestep, self._model_fit_episode = self.num_timesteps, self._episode_num
         self.logger.record("train/n_model_fits", self.n_model_fits)

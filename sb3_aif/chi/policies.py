@@ -20,7 +20,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.sac.policies import SACPolicy
 from torch import nn
 
-from aif_core import GaussianEnsemble, Objective, PlanResult, RewardFn, RewardModel, SequencePlanner
+from aif_core import Objective, PlanResult, RewardFn, SequencePlanner
 from aif_core.priors import amortised_prior
 from sb3_aif.common.planning import ModelScoring
 
@@ -139,8 +139,6 @@ class CHIPolicy(ModelScoring, SACPolicy):
             n_critics,
             share_features_extractor,
         )
-        if n_particles < 1:
-            raise ValueError(f"n_particles must be >= 1, got {n_particles}")
         for name, tol in (("kl_tol", kl_tol), ("std_tol", std_tol)):
             if tol is not None and not tol > 0:
                 raise ValueError(f"{name} must be > 0 or None, got {tol}")
@@ -151,16 +149,12 @@ class CHIPolicy(ModelScoring, SACPolicy):
         self.objective = Objective("reward") if objective is None else objective
         if not self.objective.plans:
             raise ValueError("CHI plans every action: the 'random' objective is not available")
-        self.n_particles = n_particles
         self.std_tol = std_tol
-        self.reward_fn = reward_fn
         state_dim, action_dim = observation_space.shape[0], action_space.shape[0]
-        self.ensemble = GaussianEnsemble(
-            state_dim, action_dim, ensemble_size, self.model_net_arch, model_activation_fn
-        )
-        self.reward_model = (
-            None if reward_fn is not None else RewardModel(state_dim, action_dim, self.reward_net_arch)
-        )
+        self._build_models(
+            state_dim, action_dim, ensemble_size, self.model_net_arch, model_activation_fn,
+            self.reward_net_arch, reward_fn, n_particles,
+        )  # fmt: skip
         self.planner = SequencePlanner(
             action_dim,
             horizon,

@@ -1,4 +1,4 @@
-"""Acting hooks AIF and CHI share on top of SB3's off-policy loop: env output checks and plan logging."""
+"""Hooks AIF and CHI share on top of SB3's off-policy loop: env output checks, plan logging, model fits."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 
-from sb3_aif.common.model_learning import check_step
+from sb3_aif.common.model_learning import check_step, fit_models, replay_transitions
 
 
 class PlannedActing:
@@ -51,3 +51,19 @@ class PlannedActing:
 
     def _on_dones(self, dones: np.ndarray) -> None:
         """Called after storing a step in which some envs' episodes ended."""
+
+    def _fit_world_models(self, batch_size: int, learning_rate: float) -> None:
+        """Fit ``policy.ensemble`` and ``policy.reward_model`` on the whole replay buffer (``n_epochs``,
+        ``holdout_ratio`` and ``cold_start`` from the algorithm)."""
+        transitions = replay_transitions(self.replay_buffer, self.device, self._vec_normalize_env)
+        fit_models(
+            self.policy.ensemble,
+            self.policy.reward_model,
+            transitions,
+            self.logger,
+            self.n_epochs,
+            batch_size,
+            learning_rate,
+            self.holdout_ratio,
+            self.cold_start,
+        )

@@ -22,6 +22,28 @@ class ModelScoring:
     objective: Objective
     n_particles: int
 
+    def _build_models(
+        self,
+        state_dim: int,
+        action_dim: int,
+        ensemble_size: int,
+        net_arch: list[int],
+        activation_fn: type[th.nn.Module],
+        reward_net_arch: list[int],
+        reward_fn: RewardFn | None,
+        n_particles: int,
+    ) -> None:
+        """Set ``ensemble``, ``reward_model`` (None when ``reward_fn`` is given), ``reward_fn`` and
+        ``n_particles`` (``ValueError`` unless >= 1)."""
+        if n_particles < 1:
+            raise ValueError(f"n_particles must be >= 1, got {n_particles}")
+        self.n_particles = n_particles
+        self.reward_fn = reward_fn
+        self.ensemble = GaussianEnsemble(state_dim, action_dim, ensemble_size, net_arch, activation_fn)
+        self.reward_model = (
+            None if reward_fn is not None else RewardModel(state_dim, action_dim, reward_net_arch)
+        )
+
     @property
     def reward(self) -> RewardFn:
         """The reward function used in imagination: the user's, or the learned model's mean."""
