@@ -196,9 +196,6 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
             )
         return int(steps)
 
-    def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "reward_fn"]
-
     def _random_until(self, learning_starts: int) -> int:
         # Random actions until the models have been fitted once (and learning_starts has passed).
         if self.n_model_fits == 0 or not self.objective_config.plans:

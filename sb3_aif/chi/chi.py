@@ -273,9 +273,6 @@ class CHI(PlannedActing, SAC):
         )
         super()._setup_model()
 
-    def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "reward_fn"]
-
     @property
     def n_model_fits(self) -> int:
         """Model fits so far (kept with the policy's weights); actions are random until the first."""

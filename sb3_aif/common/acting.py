@@ -52,6 +52,10 @@ class PlannedActing:
     def _on_dones(self, dones: np.ndarray) -> None:
         """Called after storing a step in which some envs' episodes ended."""
 
+    def _excluded_save_params(self) -> list[str]:
+        # A user's reward function is code, not state: pass it again to load().
+        return [*super()._excluded_save_params(), "reward_fn"]
+
     def _fit_world_models(self, batch_size: int, learning_rate: float) -> None:
         """Fit ``policy.ensemble`` and ``policy.reward_model`` on the whole replay buffer (``n_epochs``,
         ``holdout_ratio`` and ``cold_start`` from the algorithm)."""
