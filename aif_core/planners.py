@@ -128,10 +128,11 @@ class SequencePlanner:
         if self.update == "cem":
             elite = scores.topk(self.top_k, dim=1).indices
             return th.zeros_like(scores).scatter_(1, elite, 1.0 / self.top_k)
-        # ln q(a_k) of the unclamped draw under the current q: ln N(eps) - sum ln std.
-        log_q = -0.5 * noise.square().sum((-2, -1)) - std.log().sum((-2, -1))[:, None]
-        log_q = log_q - 0.5 * noise[0, 0].numel() * math.log(2 * math.pi)
-        log_w = scores / self.beta - self.kappa * log_q
+        log_w = scores / self.beta
+        if self.kappa != 0.0:  # MPPI (kappa = 0) needs no density: skip a pass over all candidates
+            # ln q(a_k) of the unclamped draw under the current q: ln N(eps) - sum ln std.
+            log_q = -0.5 * noise.square().sum((-2, -1)) - std.log().sum((-2, -1))[:, None]
+            log_w = log_w - self.kappa * (log_q - 0.5 * noise[0, 0].numel() * math.log(2 * math.pi))
         # Non-finite scores (a diverged model) get zero weight rather than NaN weights.
         log_w = th.where(th.isfinite(log_w), log_w, th.full_like(log_w, -math.inf))
         all_bad = th.isinf(log_w).all(1, keepdim=True)
