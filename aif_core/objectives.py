@@ -170,6 +170,12 @@ class Objective:
     :param preferred_reward: mean r* of the preference prior (the task's maximum reward), or None.
     :param preferred_reward_std: standard deviation sigma* of the preference prior.
     :param ig_estimator: information-gain estimator, one of ``IG_ESTIMATORS``.
+    :param ig_variance_floor: variance added to every member's predicted variance before the information
+        gain is estimated, in the ensemble's normalised delta units (1 = the variance of the state changes
+        in the data). On deterministic tasks the members' variances shrink until any disagreement
+        separates them and the gain sits at ln E everywhere; with a floor, disagreements are measured
+        against a fixed resolution, so the gain is low where the members agree to within it (familiar
+        inputs) and still rises to ln E where they do not. 0 (the thesis' estimator) adds nothing.
     """
 
     name: str = "feef"
@@ -178,6 +184,7 @@ class Objective:
     preferred_reward: float | None = None
     preferred_reward_std: float = 1.0
     ig_estimator: str = "kl"
+    ig_variance_floor: float = 0.0
 
     def __post_init__(self) -> None:
         if self.name not in OBJECTIVES:
@@ -186,6 +193,8 @@ class Objective:
             raise ValueError(f"unknown ig_estimator {self.ig_estimator!r}; choose one of {IG_ESTIMATORS}")
         if not self.preferred_reward_std > 0:
             raise ValueError(f"preferred_reward_std must be > 0, got {self.preferred_reward_std}")
+        if not (math.isfinite(self.ig_variance_floor) and self.ig_variance_floor >= 0):
+            raise ValueError(f"ig_variance_floor must be finite and >= 0, got {self.ig_variance_floor}")
         for name in ("info_weight", "extrinsic_weight"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} must be finite, got {getattr(self, name)}")
@@ -216,22 +225,32 @@ class Objective:
         :param generator: random generator for the ``knn`` estimator.
         :return: extrinsic value (M,) and epistemic value (M,).
         """
-        zeros = th.zeros_like(reward_mean)
+        epistemic = (
+            self.epistemic_value(mean, logvar, generator) if self.uses_members else th.zeros_like(reward_mean)
+        )
+        return self.extrinsic_value(reward_mean), epistemic
+
+    def extrinsic_value(self, reward_mean: th.Tensor) -> th.Tensor:
+        """Unweighted extrinsic value (M,) of one imagined step from the mean reward (M,)."""
         if self.name == "info":
-            extrinsic = zeros
-        elif self.name in ("feef", "efe") and self.preferred_reward is not None:
-            term = feef_extrinsic_kl if self.name == "feef" else efe_log_preference
-            value = term(reward_mean, self.preferred_reward, self.preferred_reward_std)
-            extrinsic = -value if self.name == "feef" else value
-        else:
-            extrinsic = reward_mean
-        if self.name in ("feef", "efe", "info") and self.info_weight != 0:
-            epistemic = information_gain(mean, logvar, self.ig_estimator, generator)
-        elif self.name == "variance" and self.info_weight != 0:
-            epistemic = ensemble_variance(logvar)
-        else:
-            epistemic = zeros
-        return extrinsic, epistemic
+            return th.zeros_like(reward_mean)
+        if self.name in ("feef", "efe") and self.preferred_reward is not None:
+            if self.name == "feef":
+                return -feef_extrinsic_kl(reward_mean, self.preferred_reward, self.preferred_reward_std)
+            return efe_log_preference(reward_mean, self.preferred_reward, self.preferred_reward_std)
+        return reward_mean
+
+    def epistemic_value(
+        self, mean: th.Tensor, logvar: th.Tensor, generator: th.Generator | None = None
+    ) -> th.Tensor:
+        """Unweighted epistemic value (M,) from every member's (E, M, S) moments on the same input states:
+        the information gain (with ``ig_variance_floor`` added to the variances) or, for ``"variance"``,
+        the output variance."""
+        if self.name == "variance":
+            return ensemble_variance(logvar)
+        if self.ig_variance_floor > 0:
+            logvar = th.logaddexp(logvar, th.full_like(logvar, math.log(self.ig_variance_floor)))
+        return information_gain(mean, logvar, self.ig_estimator, generator)
 
     def combine(self, extrinsic: th.Tensor, epistemic: th.Tensor) -> th.Tensor:
         """The score, each weight applied exactly once (the original code squared the exploration weight)."""

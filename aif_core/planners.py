@@ -5,7 +5,15 @@ One loop, two refit rules (SPEC §3):
 - ``"cem"`` (§3.4.3): refit to the uniform mean and spread of the top-k candidates.
 - ``"mirror"`` (VI-MPC, §6.2.2, eq. 6.18 and 6.21-6.23): weights w_k ∝ exp(R_k / beta) q(a_k)^(-kappa),
   computed in log space with log-sum-exp so that returns of any size give finite weights; kappa = 0 is
-  MPPI. The refit is the weighted mean and standard deviation.
+  MPPI. The refit is the weighted mean and standard deviation. With ``relative_beta`` the temperature is
+  beta times the standard deviation of the iteration's scores, so beta has no units: a fixed beta far
+  below the spread of the returns puts all weight on one candidate (an effective sample size near 1) and
+  the plan collapses onto one noisy sample; relative to the spread, beta = 1 keeps about N / e of the
+  weight mass's effective sample size for normally spread scores, whatever the reward's scale.
+
+Either rule can carry a share of each iteration's best candidates into the next iteration's sample
+(``keep_elites``, iCEM's practice), where they are scored again beside the new draws, so a good sequence
+found early is not lost to sampling noise.
 
 Candidates are clamped into the action bounds before scoring, so every scored (and every refitted) action
 is feasible and the mean, a convex combination of feasible actions, stays feasible. Planning runs for a
@@ -30,6 +38,18 @@ def gaussian_kl(mean_q: th.Tensor, std_q: th.Tensor, mean_p: th.Tensor, std_p: t
     """KL(q || p) of diagonal Gaussians over (..., H, A), summed over the last two dims -> (...)."""
     var_ratio = (std_q / std_p).square()
     return 0.5 * (var_ratio + ((mean_q - mean_p) / std_p).square() - 1.0 - var_ratio.log()).sum((-2, -1))
+
+
+def _finite_std(scores: th.Tensor) -> th.Tensor:
+    """(B,) standard deviation of each row's finite scores; 1 where it is 0 or undefined (equal scores get
+    equal weights at any temperature)."""
+    finite = th.isfinite(scores)
+    count = finite.sum(1).clamp_min(1)
+    values = th.where(finite, scores, th.zeros_like(scores))
+    mean = values.sum(1) / count
+    var = th.where(finite, (values - mean[:, None]).square(), th.zeros_like(scores)).sum(1) / count
+    std = var.sqrt()
+    return th.where(std > 0, std, th.ones_like(std))
 
 
 def shift_plan(mean: th.Tensor, fill: float = 0.0) -> th.Tensor:
@@ -71,6 +91,10 @@ class SequencePlanner:
     :param min_std: floor of the refitted spread (0 lets q collapse onto one sequence).
     :param kl_tol: stop iterating once KL(q_i || q_{i-1}) per dimension is below this for every start
         state (adaptive compute, §6.2.6); None always runs ``n_iterations``.
+    :param relative_beta: mirror descent's temperature is ``beta`` times the standard deviation of the
+        candidates' scores (so ``beta`` has no units) instead of ``beta`` itself.
+    :param keep_elites: share of the candidates, in [0, 1), replaced at each iteration after the first by
+        the previous iteration's best (CEM: the best of its elites).
     """
 
     def __init__(
@@ -87,6 +111,8 @@ class SequencePlanner:
         init_std: float = 1.0,
         min_std: float = 0.0,
         kl_tol: float | None = None,
+        relative_beta: bool = False,
+        keep_elites: float = 0.0,
     ) -> None:
         if update not in UPDATES:
             raise ValueError(f"unknown planner update {update!r}; choose one of {UPDATES}")
@@ -105,6 +131,8 @@ class SequencePlanner:
             raise ValueError(f"momentum must be in [0, 1), got {momentum}")
         if not init_std > 0 or min_std < 0:
             raise ValueError(f"need init_std > 0 and min_std >= 0, got {init_std} and {min_std}")
+        if not 0.0 <= keep_elites < 1.0:
+            raise ValueError(f"keep_elites must be in [0, 1), got {keep_elites}")
         self.action_dim = action_dim
         self.horizon = horizon
         self.n_candidates = n_candidates
@@ -117,6 +145,11 @@ class SequencePlanner:
         self.init_std = init_std
         self.min_std = min_std
         self.kl_tol = kl_tol
+        self.relative_beta = relative_beta
+        self.keep_elites = keep_elites
+        self.n_kept = int(keep_elites * n_candidates)
+        if update == "cem":
+            self.n_kept = min(self.n_kept, top_k)
 
     def initial(self, n_batch: int, device: th.device | str = "cpu") -> tuple[th.Tensor, th.Tensor]:
         """The prior-free q: N(0, init_std^2) per step and action dimension, each (B, H, A)."""
@@ -129,6 +162,8 @@ class SequencePlanner:
             elite = scores.topk(self.top_k, dim=1).indices
             return th.zeros_like(scores).scatter_(1, elite, 1.0 / self.top_k)
         log_w = scores / self.beta
+        if self.relative_beta:
+            log_w = log_w / _finite_std(scores)[:, None]
         if self.kappa != 0.0:  # MPPI (kappa = 0) needs no density: skip a pass over all candidates
             # ln q(a_k) of the unclamped draw under the current q: ln N(eps) - sum ln std.
             log_q = -0.5 * noise.square().sum((-2, -1)) - std.log().sum((-2, -1))[:, None]
@@ -161,12 +196,20 @@ class SequencePlanner:
         n_batch = mean.shape[0]
         best = th.full((n_batch,), -math.inf, device=mean.device)
         iterations = 0
+        kept: th.Tensor | None = None
         while iterations < self.n_iterations:
             iterations += 1
             shape = (n_batch, self.n_candidates, self.horizon, self.action_dim)
             noise = th.randn(shape, device=mean.device, dtype=mean.dtype, generator=generator)
             samples = (mean[:, None] + std[:, None] * noise).clamp_(-1.0, 1.0)
+            if kept is not None:
+                # The last draws make room for the previous iteration's best, as if drawn from this q.
+                samples[:, -self.n_kept :] = kept
+                noise[:, -self.n_kept :] = (kept - mean[:, None]) / std[:, None]
             scores = score_fn(samples)
+            if self.n_kept > 0:
+                best_index = scores.topk(self.n_kept, dim=1).indices
+                kept = samples.gather(1, best_index[..., None, None].expand(-1, -1, *samples.shape[2:]))
             best = scores.max(dim=1).values
             w = self._weights(noise, std, scores)[..., None, None]
             # A convex combination of feasible actions, up to rounding: clamp so the bounds hold exactly.

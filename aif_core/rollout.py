@@ -1,13 +1,26 @@
 """Particle propagation through the ensemble and scoring of action sequences (Algorithm 1, SPEC §2).
 
-Every candidate sequence is followed by P particles. At each imagined step all E members are evaluated on
-each particle's *same* input state, so the spread of their predictions is the mutual information of the
-next state with the parameters; the particle then moves to a draw from the members' mixture. Only the
-horizon is a Python loop: candidates, particles and members are batch dimensions of one matmul per layer.
+Every candidate sequence is followed by P particles, propagated in one of three ways (``propagation``):
+
+- ``"mixture"`` (the thesis): at each step the particle moves to a draw from the members' mixture, a new
+  member each step. For objectives with an epistemic term every member is evaluated on each particle's
+  *same* input state, so the spread of their predictions is the mutual information of the next state with
+  the parameters.
+- ``"ts"`` (trajectory sampling, PETS' TS-inf): each particle keeps one member for the whole horizon and
+  draws from that member's Gaussian, so the particles of a candidate sample the model's epistemic
+  uncertainty about the whole trajectory; the P particles are dealt to the E members in equal shares.
+- ``"mean"``: as ``"ts"`` but each particle follows its member's mean (no aleatoric noise), the usual
+  choice on deterministic simulators, where the predicted noise is model error.
+
+With ``"ts"`` and ``"mean"`` the epistemic term is evaluated, every member on the same state, at one
+particle per candidate whose member is drawn uniformly per candidate and plan: an unbiased one-particle
+estimate of the particle average at 1/P of its cost. Scores are averaged over particles. Only the horizon
+is a Python loop: candidates, particles and members are batch dimensions of one matmul per layer.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch as th
@@ -15,6 +28,11 @@ import torch as th
 from aif_core.ensemble import GaussianEnsemble
 from aif_core.objectives import Objective
 from aif_core.reward import RewardFn
+
+PROPAGATIONS = ("mixture", "ts", "mean")
+
+#: ``value_fn(states) -> values``: (M, S) imagined final states -> (M,) values added after the horizon.
+ValueFn = Callable[[th.Tensor], th.Tensor]
 
 
 @dataclass
@@ -57,6 +75,20 @@ def imagine_step(
     return next_states, extrinsic, epistemic
 
 
+def check_propagation(propagation: str, n_particles: int, ensemble_size: int) -> None:
+    """``ValueError`` unless ``propagation`` is known and, for member-fixed particles, P is a multiple of
+    E."""
+    if propagation not in PROPAGATIONS:
+        raise ValueError(f"unknown propagation {propagation!r}; choose one of {PROPAGATIONS}")
+    if n_particles < 1:
+        raise ValueError(f"n_particles must be >= 1, got {n_particles}")
+    if propagation != "mixture" and n_particles % ensemble_size != 0:
+        raise ValueError(
+            f"propagation={propagation!r} deals the particles to the members in equal shares: n_particles "
+            f"must be a multiple of the ensemble size {ensemble_size}, got {n_particles}"
+        )
+
+
 def score_sequences(
     ensemble: GaussianEnsemble,
     reward_fn: RewardFn,
@@ -65,6 +97,9 @@ def score_sequences(
     actions: th.Tensor,
     n_particles: int = 1,
     generator: th.Generator | None = None,
+    propagation: str = "mixture",
+    discount: float = 1.0,
+    terminal_value: ValueFn | None = None,
 ) -> SequenceScores:
     """Score action sequences from a batch of start states by propagating particles.
 
@@ -73,8 +108,13 @@ def score_sequences(
     :param objective: the objective to score.
     :param states: (B, S) start states, one per environment.
     :param actions: (B, N, H, A) candidate sequences in [-1, 1].
-    :param n_particles: particles P per candidate.
+    :param n_particles: particles P per candidate (a multiple of E unless ``propagation="mixture"``).
     :param generator: optional random generator.
+    :param propagation: ``"mixture"``, ``"ts"`` or ``"mean"`` (see the module docstring).
+    :param discount: the extrinsic value of step tau is weighted by ``discount ** tau`` (1: the thesis'
+        plain sum).
+    :param terminal_value: a value of the imagined final state added, times ``discount ** H``, to the
+        extrinsic sum (e.g. CHI's critic: the return after the horizon), or None.
     :return: :class:`SequenceScores` with (B, N) tensors, each summed over the horizon.
     """
     n_batch, n_cand, horizon, action_dim = actions.shape
@@ -82,6 +122,29 @@ def score_sequences(
         raise ValueError(
             f"states must have shape ({n_batch}, {ensemble.state_dim}), got {tuple(states.shape)}"
         )
+    check_propagation(propagation, n_particles, ensemble.ensemble_size)
+    if propagation == "mixture":
+        return _score_mixture(
+            ensemble, reward_fn, objective, states, actions, n_particles, generator, discount, terminal_value
+        )
+    return _score_member_fixed(
+        ensemble, reward_fn, objective, states, actions, n_particles, generator, propagation == "ts",
+        discount, terminal_value,
+    )  # fmt: skip
+
+
+def _score_mixture(
+    ensemble: GaussianEnsemble,
+    reward_fn: RewardFn,
+    objective: Objective,
+    states: th.Tensor,
+    actions: th.Tensor,
+    n_particles: int,
+    generator: th.Generator | None,
+    discount: float,
+    terminal_value: ValueFn | None,
+) -> SequenceScores:
+    n_batch, n_cand, horizon, action_dim = actions.shape
     shape = (n_batch, n_cand, n_particles)
     x = states[:, None, None, :].expand(*shape, -1).reshape(-1, states.shape[-1])
     extrinsic = th.zeros(x.shape[0], device=x.device, dtype=x.dtype)
@@ -89,8 +152,55 @@ def score_sequences(
     for t in range(horizon):
         a = actions[:, :, None, t, :].expand(*shape, action_dim).reshape(-1, action_dim)
         x, ext, epi = imagine_step(ensemble, reward_fn, objective, x, a, generator)
-        extrinsic += ext
+        extrinsic += discount**t * ext
         epistemic += epi
+    if terminal_value is not None:
+        extrinsic += discount**horizon * terminal_value(x)
     extrinsic = extrinsic.view(shape).mean(-1)
     epistemic = epistemic.view(shape).mean(-1)
+    return SequenceScores(objective.combine(extrinsic, epistemic), extrinsic, epistemic)
+
+
+def _score_member_fixed(
+    ensemble: GaussianEnsemble,
+    reward_fn: RewardFn,
+    objective: Objective,
+    states: th.Tensor,
+    actions: th.Tensor,
+    n_particles: int,
+    generator: th.Generator | None,
+    sample_noise: bool,
+    discount: float,
+    terminal_value: ValueFn | None,
+) -> SequenceScores:
+    n_batch, n_cand, horizon, action_dim = actions.shape
+    n_members, state_dim = ensemble.ensemble_size, ensemble.state_dim
+    # Particles laid out (E, B, N, k): member e's particles form batch e of every batched matmul.
+    shape = (n_members, n_batch, n_cand, n_particles // n_members)
+    x = states[None, :, None, None, :].expand(*shape, state_dim).reshape(n_members, -1, state_dim)
+    extrinsic = th.zeros(x.shape[:2], device=x.device, dtype=x.dtype)
+    epistemic = th.zeros(n_batch, n_cand, device=x.device, dtype=x.dtype)
+    probe = None
+    if objective.uses_members:
+        # Each candidate's probe particle: the first particle of a uniformly drawn member.
+        member = th.randint(n_members, (n_cand,), device=x.device, generator=generator)
+        probe = (member, th.arange(n_cand, device=x.device))
+    for t in range(horizon):
+        a = actions[None, :, :, None, t, :].expand(*shape, action_dim).reshape(n_members, -1, action_dim)
+        if probe is not None:
+            probe_x = x.view(*shape, state_dim)[probe[0], :, probe[1], 0].transpose(0, 1)  # (B, N, S)
+            probe_a = actions[:, :, t, :]
+            moments = ensemble(probe_x.reshape(-1, state_dim), probe_a.reshape(-1, action_dim))
+            epistemic += objective.epistemic_value(*moments, generator).view(n_batch, n_cand)
+        mean, logvar = ensemble(x, a)  # one batch per member: each particle's own member
+        if sample_noise:
+            noise = th.randn(mean.shape, device=mean.device, dtype=mean.dtype, generator=generator)
+            mean = mean + (0.5 * logvar).exp() * noise
+        next_x = x + ensemble.delta_normalizer.inverse(mean)
+        reward = reward_fn(x.reshape(-1, state_dim), a.reshape(-1, action_dim), next_x.reshape(-1, state_dim))
+        extrinsic += discount**t * objective.extrinsic_value(reward).view(extrinsic.shape)
+        x = next_x
+    if terminal_value is not None:
+        extrinsic += discount**horizon * terminal_value(x.reshape(-1, state_dim)).view(extrinsic.shape)
+    extrinsic = extrinsic.view(shape).mean((0, 3))
     return SequenceScores(objective.combine(extrinsic, epistemic), extrinsic, epistemic)

@@ -2,11 +2,15 @@
 
 With identity likelihood and recognition maps (fully observed case, §3.4.5) minimising free energy over
 parameters is maximum likelihood: Gaussian NLL for the ensemble, each member on its own bootstrap of the
-data, and squared error (= NLL of N(f, 1) up to a constant) for the reward model. Two schedules:
+data, and squared error (= NLL of N(f, 1) up to a constant) for the reward model. Schedules:
 
 - ``cold_start=True, holdout_ratio=0``: the thesis' schedule, fresh weights and a fixed number of epochs.
-- ``holdout_ratio > 0``: a held-out split is scored after every epoch and each member keeps the weights of
-  its best epoch (PETS' validation), with or without a cold start.
+- ``holdout_ratio > 0``: a held-out split is scored after every epoch by the mean's squared error (in
+  normalised units, as PETS and MBPO select models) and each member keeps the weights of its best epoch.
+  With ``patience`` the fit stops once no member has improved its held-out error by more than
+  ``min_improvement`` (relative) for that many epochs, so the number of gradient steps grows with the data
+  and with what is left to learn, up to ``n_epochs`` epochs. ``cold_start=False`` continues from the last
+  fit's weights (MBPO's practice) instead of the thesis' fresh start.
 """
 
 from __future__ import annotations
@@ -25,11 +29,48 @@ LOGVAR_BOUND_WEIGHT = 0.01
 
 @dataclass
 class FitResult:
-    """Losses of one fit: mean training loss of the last epoch and, with a holdout, the best holdout loss."""
+    """Losses of one fit.
+
+    :param train_loss: mean training loss of the last epoch.
+    :param holdout_loss: with a holdout, the kept weights' held-out NLL (ensemble) or squared error
+        (reward), members averaged; else None.
+    :param n_train: training rows.
+    :param holdout_mse: with a holdout, the kept weights' held-out squared error of the mean in normalised
+        units, members averaged (1 is the error of predicting the data's mean); else None.
+    :param n_epochs: epochs run (fewer than asked when patience stopped the fit).
+    :param n_steps: gradient steps taken.
+    """
 
     train_loss: float
     holdout_loss: float | None
     n_train: int
+    holdout_mse: float | None = None
+    n_epochs: int = 0
+    n_steps: int = 0
+
+
+class _Patience:
+    """Early stopping on per-member held-out errors (MBPO's rule): an epoch counts as progress when some
+    member improves its best error by more than ``min_improvement`` relative; ``patience`` epochs without
+    progress stop the fit."""
+
+    def __init__(self, n_members: int, patience: int | None, min_improvement: float, device: th.device):
+        if patience is not None and patience < 1:
+            raise ValueError(f"patience must be >= 1 or None, got {patience}")
+        if min_improvement < 0:
+            raise ValueError(f"min_improvement must be >= 0, got {min_improvement}")
+        self.patience = patience
+        self.min_improvement = min_improvement
+        self.best = th.full((n_members,), float("inf"), device=device)
+        self.stale_epochs = 0
+
+    def update(self, errors: th.Tensor) -> tuple[th.Tensor, bool]:
+        """Record an epoch's (E,) errors; return which members improved on their best and whether to stop."""
+        better = errors < self.best
+        progress = bool((errors < self.best * (1 - self.min_improvement)).any())
+        self.best = th.where(better, errors, self.best)
+        self.stale_epochs = 0 if progress else self.stale_epochs + 1
+        return better, self.patience is not None and self.stale_epochs >= self.patience
 
 
 def check_finite(name: str, *tensors: th.Tensor) -> None:
@@ -91,13 +132,20 @@ def ensemble_loss(
     return member_loss.sum() + bound_weight * model.bound_penalty(), member_loss
 
 
-def reward_loss(model: RewardModel, states: th.Tensor, actions: th.Tensor, rewards: th.Tensor) -> th.Tensor:
-    """Squared error of the reward model on aligned (s_t, a_t) -> r_t, the NLL of N(f, 1) up to a constant.
+def reward_loss(
+    model: RewardModel,
+    states: th.Tensor,
+    actions: th.Tensor,
+    rewards: th.Tensor,
+    next_states: th.Tensor | None = None,
+) -> th.Tensor:
+    """Squared error of the reward model on aligned (s_t, a_t[, s_{t+1}]) -> r_t, the NLL of N(f, 1) up to a
+    constant.
 
     Measured in normalised reward units: the same minimiser, on a scale that suits Adam's step size.
     """
     targets = model.reward_normalizer(rewards[..., None])[..., 0]
-    return 0.5 * (model.normalized(states, actions) - targets).square().mean()
+    return 0.5 * (model.normalized(states, actions, next_states) - targets).square().mean()
 
 
 def fit_ensemble(
@@ -111,6 +159,8 @@ def fit_ensemble(
     weight_decay: float = 0.0,
     holdout_ratio: float = 0.0,
     cold_start: bool = True,
+    patience: int | None = None,
+    min_improvement: float = 0.01,
 ) -> FitResult:
     """Train every member on its own bootstrap of (s_t, a_t) -> s_{t+1} by Gaussian NLL.
 
@@ -118,15 +168,20 @@ def fit_ensemble(
     :param states: (N, S) states s_t.
     :param actions: (N, A) actions a_t, scaled to [-1, 1].
     :param next_states: (N, S) states s_{t+1}.
-    :param n_epochs: passes over the data (thesis: 100).
+    :param n_epochs: passes over the data (thesis: 100); the most, with ``patience``.
     :param batch_size: minibatch size per member.
     :param learning_rate: Adam step size (thesis: 1e-3).
-    :param weight_decay: Adam weight decay.
+    :param weight_decay: Adam's L2 weight decay.
     :param holdout_ratio: share of the data held out to select each member's best epoch; 0 disables it.
-    :param cold_start: re-initialise the weights first (thesis §3.4.6).
+    :param cold_start: re-initialise the weights first (thesis §3.4.6); False continues from the last fit.
+    :param patience: with a holdout, stop after this many epochs without progress (see :class:`_Patience`);
+        None runs ``n_epochs``.
+    :param min_improvement: relative improvement of a member's held-out error that counts as progress.
     :return: the losses of the fit.
     """
     check_finite("transition data", states, actions, next_states)
+    if patience is not None and holdout_ratio == 0:
+        raise ValueError("patience needs a held-out split: set holdout_ratio > 0")
     if cold_start:
         model.reset_parameters()
     train_idx, hold_idx = split_holdout(states.shape[0], holdout_ratio, states.device)
@@ -136,9 +191,10 @@ def fit_ensemble(
     # One bootstrap of the training rows per member: its own particle of p(theta | D).
     boot = bootstrap_indices(train_idx, n_members)
     optimizer = th.optim.Adam(model.parameters(), lr=learning_rate, weight_decay=weight_decay)
-    best_loss = th.full((n_members,), float("inf"), device=states.device)
+    stopper = _Patience(n_members, patience, min_improvement, states.device)
+    best_nll = th.full((n_members,), float("inf"), device=states.device)
     best_state = {k: v.detach().clone() for k, v in model.named_parameters()}
-    train_loss = float("nan")
+    train_loss, epochs, steps = float("nan"), 0, 0
     for _ in range(n_epochs):
         losses = []
         for batch in _minibatches(boot, batch_size):
@@ -147,21 +203,26 @@ def fit_ensemble(
             loss.backward()
             optimizer.step()
             losses.append(member_loss.detach().mean())
+            steps += 1
+        epochs += 1
         train_loss = th.stack(losses).mean().item()
         if len(hold_idx) > 0:
             with th.no_grad():
                 mean, logvar = model(states[hold_idx], actions[hold_idx])
-                hold = gaussian_nll(mean, logvar, targets[hold_idx])
-                better = hold < best_loss
-                best_loss = th.where(better, hold, best_loss)
+                mse = (mean - targets[hold_idx]).square().mean((-2, -1))
+                better, stop = stopper.update(mse)
+                best_nll = th.where(better, gaussian_nll(mean, logvar, targets[hold_idx]), best_nll)
                 for name, param in model.named_parameters():
                     best_state[name][better] = param[better]
+            if stop:
+                break
     if len(hold_idx) > 0:
         with th.no_grad():
             for name, param in model.named_parameters():
                 param.copy_(best_state[name])
-        return FitResult(train_loss, best_loss.mean().item(), len(train_idx))
-    return FitResult(train_loss, None, len(train_idx))
+        holdout, mse = best_nll.mean().item(), stopper.best.mean().item()
+        return FitResult(train_loss, holdout, len(train_idx), mse, epochs, steps)
+    return FitResult(train_loss, None, len(train_idx), None, epochs, steps)
 
 
 def fit_reward(
@@ -175,37 +236,58 @@ def fit_reward(
     weight_decay: float = 0.0,
     holdout_ratio: float = 0.0,
     cold_start: bool = True,
+    patience: int | None = None,
+    min_improvement: float = 0.01,
+    next_states: th.Tensor | None = None,
 ) -> FitResult:
-    """Train the reward model on aligned (s_t, a_t) -> r_t by squared error (NLL of N(f, 1)).
+    """Train the reward model on aligned rows (s_t, a_t[, s_{t+1}]) -> r_t by squared error (NLL of N(f, 1)).
 
-    The losses returned are in normalised reward units.
+    The losses returned are in normalised reward units (``holdout_mse`` is twice ``holdout_loss``).
 
-    Arguments as for :func:`fit_ensemble`, with ``rewards`` of shape (N,) the reward of step t.
+    Arguments as for :func:`fit_ensemble`, with ``rewards`` of shape (N,) the reward of step t and
+    ``next_states`` (N, S) the states reached, needed by a model with ``next_state=True``.
     """
     check_finite("reward data", states, actions, rewards)
+    if next_states is not None:
+        check_finite("reward data", next_states)
+    if patience is not None and holdout_ratio == 0:
+        raise ValueError("patience needs a held-out split: set holdout_ratio > 0")
     if cold_start:
         model.reset_parameters()
+    nxt = next_states if model.next_state else None
     train_idx, hold_idx = split_holdout(states.shape[0], holdout_ratio, states.device)
-    model.fit_normalizers(states[train_idx], actions[train_idx], rewards[train_idx])
+    model.fit_normalizers(
+        states[train_idx], actions[train_idx], rewards[train_idx], None if nxt is None else nxt[train_idx]
+    )
+
+    def loss_of(rows: th.Tensor) -> th.Tensor:
+        reached = None if nxt is None else nxt[rows]
+        return reward_loss(model, states[rows], actions[rows], rewards[rows], reached)
+
     optimizer = th.optim.Adam(model.parameters(), lr=learning_rate, weight_decay=weight_decay)
-    best_loss, best_state = float("inf"), None
-    train_loss = float("nan")
+    stopper = _Patience(1, patience, min_improvement, states.device)
+    best_state = None
+    train_loss, epochs, steps = float("nan"), 0, 0
     for _ in range(n_epochs):
         losses = []
         for batch in _minibatches(train_idx, batch_size):
-            loss = reward_loss(model, states[batch], actions[batch], rewards[batch])
+            loss = loss_of(batch)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
             losses.append(loss.detach())
+            steps += 1
+        epochs += 1
         train_loss = th.stack(losses).mean().item()
         if len(hold_idx) > 0:
             with th.no_grad():
-                hold = reward_loss(model, states[hold_idx], actions[hold_idx], rewards[hold_idx])
-            if hold.item() < best_loss:
-                best_loss = hold.item()
+                better, stop = stopper.update(loss_of(hold_idx)[None])
+            if better.item():
                 best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            if stop:
+                break
     if best_state is not None:
         model.load_state_dict(best_state)
-        return FitResult(train_loss, best_loss, len(train_idx))
-    return FitResult(train_loss, None, len(train_idx))
+        best = stopper.best.item()
+        return FitResult(train_loss, best, len(train_idx), 2 * best, epochs, steps)
+    return FitResult(train_loss, None, len(train_idx), None, epochs, steps)

@@ -22,7 +22,12 @@ from benchmarks.store import RecordWriter
 #: Logger keys copied into episode records: SB3 averages ``plan/*`` over the steps since the last dump,
 #: and the job runner dumps at every episode end (``log_interval=1``), so each value is the episode's mean.
 LOGGED_PREFIXES = ("plan/",)
-LOGGED_KEYS = ("train/model_nll",)
+LOGGED_KEYS = (
+    "train/model_nll",
+    "train/model_holdout_mse",
+    "train/reward_holdout_mse",
+    "train/model_epochs",
+)
 
 
 def jsonable(value: Any) -> Any:

@@ -29,6 +29,10 @@ _POLICY_ARGUMENTS = (
     "n_iterations",
     "n_particles",
     "momentum",
+    "min_std",
+    "keep_elites",
+    "propagation",
+    "reward_next_state",
     "reward_fn",
 )
 
@@ -53,22 +57,38 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
     :param preferred_reward: mean of the preference prior p^Phi(o_r), the task's maximum reward (§3.4.5
         "Global prior"); None scores the expected reward instead (SPEC §2, dense rewards).
     :param preferred_reward_std: standard deviation of the preference prior (thesis: 1).
-    :param ig_estimator: "kl" (default), "bhattacharyya" or "knn" (the original code's); see
+    :param ig_estimator: "kl" (default), "bhattacharyya", "renyi" or "knn" (the original code's); see
         :mod:`aif_core.objectives`.
+    :param ig_variance_floor: variance, in the ensemble's normalised units, added to every member's
+        prediction before the information gain is estimated, so that it measures disagreement against a
+        fixed resolution (see :class:`aif_core.Objective`); 0: none (the thesis).
     :param ensemble_size: members of the transition ensemble (thesis: 5 samples of q(theta); original
         code 10-25 per task).
     :param horizon: planning horizon H (thesis: 30).
     :param n_candidates: CEM candidates N (thesis: 700).
     :param top_k: CEM elites M (thesis: 70).
     :param n_iterations: CEM iterations I (thesis: 7).
-    :param n_particles: particles per candidate; each is scored by every member on the same state.
+    :param n_particles: particles P per candidate; the scores are averaged over them.
     :param momentum: CEM momentum in [0, 1).
+    :param min_std: floor of CEM's refitted spread, so that q never collapses onto one sequence.
+    :param keep_elites: share of the candidates replaced at each CEM iteration by the last iteration's best
+        elites (iCEM), in [0, 1).
+    :param propagation: how particles move through the ensemble: "mixture" (the thesis: a new member each
+        step), "ts" (each particle keeps one member, PETS' trajectory sampling) or "mean" (each keeps one
+        member's mean); see :mod:`aif_core.rollout`. With "ts"/"mean", ``n_particles`` must be a multiple of
+        ``ensemble_size``.
     :param n_epochs: model training epochs per fit (thesis: 100).
     :param learning_rate: Adam learning rate of the model fits (thesis: 1e-3), or a schedule.
     :param batch_size: minibatch size of the model fits.
     :param holdout_ratio: share of the data held out to keep each member's best epoch; 0 (thesis) trains
         for exactly ``n_epochs``.
-    :param cold_start: re-initialise the models before every fit (thesis §3.4.6 "cold start").
+    :param cold_start: re-initialise the models before every fit (thesis §3.4.6 "cold start"); False
+        continues from the last fit's weights.
+    :param patience: end a fit after this many epochs without a 1% gain in any member's held-out error
+        (needs ``holdout_ratio > 0``); ``n_epochs`` is then the most. None: always ``n_epochs``.
+    :param model_weight_decay: Adam's L2 weight decay in the model fits.
+    :param reward_next_state: learn the reward as a function of (s_t, a_t, s_{t+1}), the state reached,
+        and score it on the imagined next state; False: of (s_t, a_t).
     :param buffer_size: replay buffer size.
     :param learning_starts: steps of random actions before the first fit; None: the first episode.
     :param train_freq: how often the models are fitted: ``(1, "episode")`` (thesis), an int of steps or a
@@ -100,6 +120,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         preferred_reward: float | None = None,
         preferred_reward_std: float = 1.0,
         ig_estimator: str = "kl",
+        ig_variance_floor: float = 0.0,
         ensemble_size: int = 5,
         horizon: int = 30,
         n_candidates: int = 700,
@@ -107,11 +128,17 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         n_iterations: int = 7,
         n_particles: int = 1,
         momentum: float = 0.0,
+        min_std: float = 0.0,
+        keep_elites: float = 0.0,
+        propagation: str = "mixture",
         n_epochs: int = 100,
         learning_rate: float | Schedule = 1e-3,
         batch_size: int = 256,
         holdout_ratio: float = 0.0,
         cold_start: bool = True,
+        patience: int | None = None,
+        model_weight_decay: float = 0.0,
+        reward_next_state: bool = False,
         buffer_size: int = 1_000_000,
         learning_starts: int | None = None,
         train_freq: int | tuple[int, str] = (1, "episode"),
@@ -130,8 +157,9 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         )
         check_policy_kwargs(type(self).__name__, policy_kwargs, _POLICY_ARGUMENTS)
         self.objective_config = Objective(
-            objective, info_weight, extrinsic_weight, preferred_reward, preferred_reward_std, ig_estimator
-        )
+            objective, info_weight, extrinsic_weight, preferred_reward, preferred_reward_std, ig_estimator,
+            ig_variance_floor,
+        )  # fmt: skip
         super().__init__(
             policy,
             env,
@@ -159,9 +187,17 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         self.n_iterations = n_iterations
         self.n_particles = n_particles
         self.momentum = momentum
+        self.min_std = min_std
+        self.keep_elites = keep_elites
+        self.propagation = propagation
         self.n_epochs = n_epochs
         self.holdout_ratio = holdout_ratio
         self.cold_start = cold_start
+        if patience is not None and holdout_ratio == 0:
+            raise ValueError("patience needs a held-out split: set holdout_ratio > 0")
+        self.patience = patience
+        self.model_weight_decay = model_weight_decay
+        self.reward_next_state = reward_next_state
         self.reward_fn = reward_fn
         #: Number of model fits so far; actions are random until the first.
         self.n_model_fits = 0
@@ -178,6 +214,10 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
             n_iterations=self.n_iterations,
             n_particles=self.n_particles,
             momentum=self.momentum,
+            min_std=self.min_std,
+            keep_elites=self.keep_elites,
+            propagation=self.propagation,
+            reward_next_state=self.reward_next_state,
             reward_fn=self.reward_fn,
         )
         super()._setup_model()

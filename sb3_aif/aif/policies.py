@@ -47,6 +47,10 @@ class AIFPolicy(ModelScoring, BasePolicy):
     :param n_iterations: CEM iterations I.
     :param n_particles: particles P per candidate.
     :param momentum: CEM momentum (share of the previous mean and std kept).
+    :param min_std: floor of CEM's refitted spread.
+    :param keep_elites: share of the candidates replaced by the last iteration's best (iCEM).
+    :param propagation: particle propagation, "mixture", "ts" or "mean" (:mod:`aif_core.rollout`).
+    :param reward_next_state: the learned reward model scores (s_t, a_t, s_{t+1}) instead of (s_t, a_t).
     :param reward_fn: known reward ``fn(s, a, s_next)`` in place of the learned reward model, or None.
     """
 
@@ -66,6 +70,10 @@ class AIFPolicy(ModelScoring, BasePolicy):
         n_iterations: int = 7,
         n_particles: int = 1,
         momentum: float = 0.0,
+        min_std: float = 0.0,
+        keep_elites: float = 0.0,
+        propagation: str = "mixture",
+        reward_next_state: bool = False,
         reward_fn: RewardFn | None = None,
     ) -> None:
         super().__init__(observation_space, action_space, squash_output=True)
@@ -78,11 +86,12 @@ class AIFPolicy(ModelScoring, BasePolicy):
         state_dim, action_dim = observation_space.shape[0], action_space.shape[0]
         self._build_models(
             state_dim, action_dim, ensemble_size, self.net_arch, activation_fn, self.reward_net_arch,
-            reward_fn, n_particles,
+            reward_fn, n_particles, propagation, reward_next_state,
         )  # fmt: skip
         self.planner = SequencePlanner(
-            action_dim, horizon, n_candidates, n_iterations, "cem", top_k, momentum=momentum
-        )
+            action_dim, horizon, n_candidates, n_iterations, "cem", top_k, momentum=momentum,
+            min_std=min_std, keep_elites=keep_elites,
+        )  # fmt: skip
         self._warm_start: th.Tensor | None = None
         #: Statistics of the last plan (time, best candidate's extrinsic and epistemic values), for logging.
         self.last_plan: dict[str, float] = {}
@@ -104,6 +113,10 @@ class AIFPolicy(ModelScoring, BasePolicy):
             n_iterations=planner.n_iterations,
             n_particles=self.n_particles,
             momentum=self.momentum,
+            min_std=planner.min_std,
+            keep_elites=planner.keep_elites,
+            propagation=self.propagation,
+            reward_next_state=self.reward_next_state,
             reward_fn=self.reward_fn,
         )
         return data

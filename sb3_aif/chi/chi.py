@@ -34,6 +34,12 @@ _POLICY_ARGUMENTS = (
     "momentum",
     "kl_tol",
     "std_tol",
+    "relative_beta",
+    "keep_elites",
+    "propagation",
+    "terminal_value",
+    "gamma",
+    "reward_next_state",
     "reward_fn",
 )
 #: ``policy_kwargs`` of the model part, dropped when exporting to a plain SAC.
@@ -99,7 +105,9 @@ class CHI(PlannedActing, SAC):
     :param extrinsic_weight: weight of the extrinsic term.
     :param preferred_reward: mean of the preference prior for "feef"/"efe", or None for the expected reward.
     :param preferred_reward_std: standard deviation of the preference prior.
-    :param ig_estimator: "kl" (default), "bhattacharyya" or "knn"; see :mod:`aif_core.objectives`.
+    :param ig_estimator: "kl" (default), "bhattacharyya", "renyi" or "knn"; see :mod:`aif_core.objectives`.
+    :param ig_variance_floor: variance added to the members' predictions before the information gain is
+        estimated (:class:`aif_core.Objective`); 0: none.
     :param ensemble_size: members of the transition ensemble.
     :param horizon: planning horizon H.
     :param n_candidates: sequences K per iteration.
@@ -113,12 +121,25 @@ class CHI(PlannedActing, SAC):
     :param kl_tol: stop iterating once KL(q_i || q_{i-1}) per dimension is below this; None: never. Keep it
         well above the sampling floor 1 / n_candidates (e.g. 5 / n_candidates).
     :param std_tol: skip iterating where the mean amortised spread is below this; None: never.
+    :param relative_beta: the mirror-descent temperature is ``beta`` times the standard deviation of the
+        candidates' scores at each iteration, so beta has no units (:class:`aif_core.SequencePlanner`).
+    :param keep_elites: share of the candidates replaced at each iteration by the last iteration's best.
+    :param propagation: "mixture", "ts" or "mean" particles (:mod:`aif_core.rollout`); with "ts"/"mean",
+        ``n_particles`` must be a multiple of ``ensemble_size``.
+    :param terminal_value: add SAC's value of the imagined final state, min_i Q_i(s_H, actor mean), after
+        the horizon, and discount the imagined rewards by ``gamma`` (the thesis' closing remark on CHI;
+        TD-MPC's practice). Needs ``objective="reward"``.
     :param n_epochs: model training epochs per fit (thesis: 100).
     :param model_learning_rate: Adam learning rate of the model fits (thesis: 1e-3), or a schedule.
     :param model_batch_size: minibatch size of the model fits.
     :param holdout_ratio: share of the data held out to keep each member's best epoch; 0 trains for exactly
         ``n_epochs``.
-    :param cold_start: re-initialise the models before every fit (thesis §3.4.6).
+    :param cold_start: re-initialise the models before every fit (thesis §3.4.6); False continues from the
+        last fit's weights.
+    :param patience: end a fit after this many epochs without a 1% gain in any member's held-out error
+        (needs ``holdout_ratio > 0``); None: always ``n_epochs``.
+    :param model_weight_decay: Adam's L2 weight decay in the model fits.
+    :param reward_next_state: learn the reward as a function of (s_t, a_t, s_{t+1}); False: of (s_t, a_t).
     :param model_train_freq: how often the models are refitted: ``(1, "episode")`` (default, as the thesis'
         model-based agents), an int of steps, or ``(n, "step" | "episode")``; episodes of all envs count.
     :param reward_fn: a known reward ``fn(s, a, s_next) -> r`` on torch tensors in place of the learned
@@ -164,6 +185,7 @@ class CHI(PlannedActing, SAC):
         preferred_reward: float | None = None,
         preferred_reward_std: float = 1.0,
         ig_estimator: str = "kl",
+        ig_variance_floor: float = 0.0,
         ensemble_size: int = 5,
         horizon: int = 30,
         n_candidates: int = 700,
@@ -174,11 +196,18 @@ class CHI(PlannedActing, SAC):
         momentum: float = 0.0,
         kl_tol: float | None = None,
         std_tol: float | None = None,
+        relative_beta: bool = False,
+        keep_elites: float = 0.0,
+        propagation: str = "mixture",
+        terminal_value: bool = False,
         n_epochs: int = 100,
         model_learning_rate: float | Schedule = 1e-3,
         model_batch_size: int = 256,
         holdout_ratio: float = 0.0,
         cold_start: bool = True,
+        patience: int | None = None,
+        model_weight_decay: float = 0.0,
+        reward_next_state: bool = False,
         model_train_freq: int | tuple[int, str] = (1, "episode"),
         reward_fn: RewardFn | None = None,
         _init_setup_model: bool = True,
@@ -188,8 +217,9 @@ class CHI(PlannedActing, SAC):
         )
         check_policy_kwargs(type(self).__name__, policy_kwargs, _POLICY_ARGUMENTS)
         self.objective_config = Objective(
-            objective, info_weight, extrinsic_weight, preferred_reward, preferred_reward_std, ig_estimator
-        )
+            objective, info_weight, extrinsic_weight, preferred_reward, preferred_reward_std, ig_estimator,
+            ig_variance_floor,
+        )  # fmt: skip
         if not self.objective_config.plans:
             raise ValueError("CHI plans every action: the 'random' objective is not available")
         super().__init__(
@@ -233,11 +263,20 @@ class CHI(PlannedActing, SAC):
         self.momentum = momentum
         self.kl_tol = kl_tol
         self.std_tol = std_tol
+        self.relative_beta = relative_beta
+        self.keep_elites = keep_elites
+        self.propagation = propagation
+        self.terminal_value = terminal_value
         self.n_epochs = n_epochs
         self.model_learning_rate = model_learning_rate
         self.model_batch_size = model_batch_size
         self.holdout_ratio = holdout_ratio
         self.cold_start = cold_start
+        if patience is not None and holdout_ratio == 0:
+            raise ValueError("patience needs a held-out split: set holdout_ratio > 0")
+        self.patience = patience
+        self.model_weight_decay = model_weight_decay
+        self.reward_next_state = reward_next_state
         self.model_train_freq = self._check_model_train_freq(model_train_freq)
         self.reward_fn = reward_fn
         # Step and episode counts at the last model fit, for model_train_freq.
@@ -269,6 +308,12 @@ class CHI(PlannedActing, SAC):
             momentum=self.momentum,
             kl_tol=self.kl_tol,
             std_tol=self.std_tol,
+            relative_beta=self.relative_beta,
+            keep_elites=self.keep_elites,
+            propagation=self.propagation,
+            terminal_value=self.terminal_value,
+            gamma=self.gamma,
+            reward_next_state=self.reward_next_state,
             reward_fn=self.reward_fn,
         )
         super()._setup_model()

@@ -84,6 +84,13 @@ class CHIPolicy(ModelScoring, SACPolicy):
     :param momentum: share of the previous mean and std kept at each refit.
     :param kl_tol: early stop on the KL between successive iterates (see above), or None.
     :param std_tol: skip planning where the amortised spread is below this (see above), or None.
+    :param relative_beta: temperature ``beta`` times the spread of the candidates' scores.
+    :param keep_elites: share of the candidates replaced by the last iteration's best.
+    :param propagation: particle propagation, "mixture", "ts" or "mean" (:mod:`aif_core.rollout`).
+    :param terminal_value: add ``gamma ** H`` times SAC's value min_i Q_i(s_H, actor mean) of the imagined
+        final state and discount the imagined rewards by ``gamma`` (objective "reward" only).
+    :param gamma: SAC's discount, used with ``terminal_value``.
+    :param reward_next_state: the learned reward model scores (s_t, a_t, s_{t+1}) instead of (s_t, a_t).
     :param reward_fn: known reward ``fn(s, a, s_next)`` in place of the learned reward model, or None.
     """
 
@@ -119,6 +126,12 @@ class CHIPolicy(ModelScoring, SACPolicy):
         momentum: float = 0.0,
         kl_tol: float | None = None,
         std_tol: float | None = None,
+        relative_beta: bool = False,
+        keep_elites: float = 0.0,
+        propagation: str = "mixture",
+        terminal_value: bool = False,
+        gamma: float = 0.99,
+        reward_next_state: bool = False,
         reward_fn: RewardFn | None = None,
     ) -> None:
         super().__init__(
@@ -150,10 +163,17 @@ class CHIPolicy(ModelScoring, SACPolicy):
         if not self.objective.plans:
             raise ValueError("CHI plans every action: the 'random' objective is not available")
         self.std_tol = std_tol
+        if terminal_value and self.objective.name != "reward":
+            raise ValueError(
+                "terminal_value adds SAC's value, a return, to the imagined return: it needs "
+                f"objective='reward', got {self.objective.name!r}"
+            )
+        self.terminal_value = terminal_value
+        self.gamma = gamma
         state_dim, action_dim = observation_space.shape[0], action_space.shape[0]
         self._build_models(
             state_dim, action_dim, ensemble_size, self.model_net_arch, model_activation_fn,
-            self.reward_net_arch, reward_fn, n_particles,
+            self.reward_net_arch, reward_fn, n_particles, propagation, reward_next_state,
         )  # fmt: skip
         self.planner = SequencePlanner(
             action_dim,
@@ -165,6 +185,8 @@ class CHIPolicy(ModelScoring, SACPolicy):
             beta=beta,
             momentum=momentum,
             kl_tol=kl_tol,
+            relative_beta=relative_beta,
+            keep_elites=keep_elites,
         )
         # A buffer, so that it is saved with the weights: predict plans only once the models were fitted.
         self.register_buffer("n_model_fits", th.zeros((), dtype=th.long))
@@ -192,6 +214,12 @@ class CHIPolicy(ModelScoring, SACPolicy):
             momentum=planner.momentum,
             kl_tol=planner.kl_tol,
             std_tol=self.std_tol,
+            relative_beta=planner.relative_beta,
+            keep_elites=planner.keep_elites,
+            propagation=self.propagation,
+            terminal_value=self.terminal_value,
+            gamma=self.gamma,
+            reward_next_state=self.reward_next_state,
             reward_fn=self.reward_fn,
         )
         return data
@@ -212,6 +240,11 @@ class CHIPolicy(ModelScoring, SACPolicy):
         mean, log_std, kwargs = self.actor.get_action_dist_params(states)
         gaussian = self.actor.action_dist.proba_distribution(mean, log_std, **kwargs).distribution
         return gaussian.mean, gaussian.stddev
+
+    def value(self, states: th.Tensor) -> th.Tensor:
+        """SAC's value of (M, S) states under its actor's mean action: min_i Q_i(s, mu(s)), (M,)."""
+        actions = self.actor(states, deterministic=True)
+        return th.cat(self.critic(states, actions), dim=1).min(dim=1).values
 
     def amortised_prior(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Initial q(a_{t:T}) of the planner, each (B, H, A): the actor rolled through the ensemble (6.25)."""
@@ -252,6 +285,8 @@ class CHIPolicy(ModelScoring, SACPolicy):
         sub_states = states[index]
 
         def score(actions: th.Tensor) -> th.Tensor:
+            if self.terminal_value:
+                return self.score_sequences(sub_states, actions, generator, self.gamma, self.value).score
             return self.score_sequences(sub_states, actions, generator).score
 
         result = self.planner.plan(score, init_mean[index], init_std[index], generator)

@@ -64,30 +64,41 @@ def fit_models(
     learning_rate: float,
     holdout_ratio: float,
     cold_start: bool,
+    patience: int | None = None,
+    weight_decay: float = 0.0,
 ) -> None:
     """Fit the ensemble (and the reward model, unless a known reward replaces it) and log the losses.
 
     :param ensemble: the transition model, fitted in place.
     :param reward_model: the learned reward model, or None when a reward function is given.
     :param transitions: (s_t, a_t, s_{t+1}, r_t) from :func:`replay_transitions`.
-    :param logger: SB3 logger receiving ``train/model_nll``, ``train/reward_loss`` and friends.
-    :param n_epochs: epochs per fit.
+    :param logger: SB3 logger receiving ``train/model_nll``, ``train/model_holdout_mse``,
+        ``train/reward_loss``, ``train/reward_holdout_mse``, ``train/model_epochs`` and friends.
+    :param n_epochs: epochs per fit (the most, with ``patience``).
     :param batch_size: minibatch size.
     :param learning_rate: Adam step size.
     :param holdout_ratio: held-out share for best-epoch selection (0: none).
     :param cold_start: re-initialise before fitting.
+    :param patience: epochs without held-out progress that end a fit (needs ``holdout_ratio > 0``), or None.
+    :param weight_decay: Adam's L2 weight decay.
     """
     start = time.perf_counter()
     states, actions, next_states, rewards = transitions
     check_finite("replay buffer", states, actions, next_states, rewards)
     fit = dict(n_epochs=n_epochs, batch_size=batch_size, learning_rate=learning_rate)
-    fit.update(holdout_ratio=holdout_ratio, cold_start=cold_start)
+    fit.update(holdout_ratio=holdout_ratio, cold_start=cold_start, patience=patience)
+    fit.update(weight_decay=weight_decay)
     dynamics = fit_ensemble(ensemble, states, actions, next_states, **fit)
     logger.record("train/model_nll", dynamics.train_loss)
+    logger.record("train/model_epochs", dynamics.n_epochs)
+    logger.record("train/model_grad_steps", dynamics.n_steps)
     if dynamics.holdout_loss is not None:
         logger.record("train/model_holdout_nll", dynamics.holdout_loss)
+        logger.record("train/model_holdout_mse", dynamics.holdout_mse)
     if reward_model is not None:
-        reward = fit_reward(reward_model, states, actions, rewards, **fit)
+        reward = fit_reward(reward_model, states, actions, rewards, next_states=next_states, **fit)
         logger.record("train/reward_loss", reward.train_loss)
+        if reward.holdout_mse is not None:
+            logger.record("train/reward_holdout_mse", reward.holdout_mse)
     logger.record("train/n_transitions", states.shape[0])
     logger.record("train/model_fit_s", time.perf_counter() - start)
