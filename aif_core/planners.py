@@ -5,11 +5,14 @@ One loop, two refit rules (SPEC §3):
 - ``"cem"`` (§3.4.3): refit to the uniform mean and spread of the top-k candidates.
 - ``"mirror"`` (VI-MPC, §6.2.2, eq. 6.18 and 6.21-6.23): weights w_k ∝ exp(R_k / beta) q(a_k)^(-kappa),
   computed in log space with log-sum-exp so that returns of any size give finite weights; kappa = 0 is
-  MPPI. The refit is the weighted mean and standard deviation. With ``relative_beta`` the temperature is
-  beta times the standard deviation of the iteration's scores, so beta has no units: a fixed beta far
-  below the spread of the returns puts all weight on one candidate (an effective sample size near 1) and
-  the plan collapses onto one noisy sample; relative to the spread, beta = 1 keeps about N / e of the
-  weight mass's effective sample size for normally spread scores, whatever the reward's scale.
+  MPPI. The refit is the weighted mean and standard deviation. A fixed beta far below the spread of the
+  returns puts all weight on one candidate (an effective sample size near 1) and the plan collapses onto
+  one noisy sample. With ``relative_beta = c > 0`` the temperature is max(beta, c x the standard deviation
+  of the iteration's scores): never sharper than exp(z / c) on standardised scores (c = 1 keeps an
+  effective sample size of about N / e for normally spread scores, whatever the reward's scale), while
+  beta still sets the return differences below which candidates count as equal. That floor is what makes
+  a confident prior that the model agrees with stay put (KL(initial || final) near 0, thesis Fig. 6.9);
+  a temperature that only followed the spread would sharpen every plan by the same factor.
 
 Either rule can carry a share of each iteration's best candidates into the next iteration's sample
 (``keep_elites``, iCEM's practice), where they are scored again beside the new draws, so a good sequence
@@ -41,15 +44,12 @@ def gaussian_kl(mean_q: th.Tensor, std_q: th.Tensor, mean_p: th.Tensor, std_p: t
 
 
 def _finite_std(scores: th.Tensor) -> th.Tensor:
-    """(B,) standard deviation of each row's finite scores; 1 where it is 0 or undefined (equal scores get
-    equal weights at any temperature)."""
+    """(B,) standard deviation of each row's finite scores (0 when it has fewer than two)."""
     finite = th.isfinite(scores)
     count = finite.sum(1).clamp_min(1)
     values = th.where(finite, scores, th.zeros_like(scores))
     mean = values.sum(1) / count
-    var = th.where(finite, (values - mean[:, None]).square(), th.zeros_like(scores)).sum(1) / count
-    std = var.sqrt()
-    return th.where(std > 0, std, th.ones_like(std))
+    return (th.where(finite, (values - mean[:, None]).square(), th.zeros_like(scores)).sum(1) / count).sqrt()
 
 
 def shift_plan(mean: th.Tensor, fill: float = 0.0) -> th.Tensor:
@@ -91,8 +91,8 @@ class SequencePlanner:
     :param min_std: floor of the refitted spread (0 lets q collapse onto one sequence).
     :param kl_tol: stop iterating once KL(q_i || q_{i-1}) per dimension is below this for every start
         state (adaptive compute, §6.2.6); None always runs ``n_iterations``.
-    :param relative_beta: mirror descent's temperature is ``beta`` times the standard deviation of the
-        candidates' scores (so ``beta`` has no units) instead of ``beta`` itself.
+    :param relative_beta: c >= 0: mirror descent's temperature is max(beta, c x the standard deviation of
+        the candidates' scores); 0 keeps the plain beta.
     :param keep_elites: share of the candidates, in [0, 1), replaced at each iteration after the first by
         the previous iteration's best (CEM: the best of its elites).
     """
@@ -111,7 +111,7 @@ class SequencePlanner:
         init_std: float = 1.0,
         min_std: float = 0.0,
         kl_tol: float | None = None,
-        relative_beta: bool = False,
+        relative_beta: float = 0.0,
         keep_elites: float = 0.0,
     ) -> None:
         if update not in UPDATES:
@@ -131,6 +131,8 @@ class SequencePlanner:
             raise ValueError(f"momentum must be in [0, 1), got {momentum}")
         if not init_std > 0 or min_std < 0:
             raise ValueError(f"need init_std > 0 and min_std >= 0, got {init_std} and {min_std}")
+        if not (math.isfinite(relative_beta) and relative_beta >= 0):
+            raise ValueError(f"relative_beta must be finite and >= 0, got {relative_beta}")
         if not 0.0 <= keep_elites < 1.0:
             raise ValueError(f"keep_elites must be in [0, 1), got {keep_elites}")
         self.action_dim = action_dim
@@ -161,9 +163,10 @@ class SequencePlanner:
         if self.update == "cem":
             elite = scores.topk(self.top_k, dim=1).indices
             return th.zeros_like(scores).scatter_(1, elite, 1.0 / self.top_k)
-        log_w = scores / self.beta
-        if self.relative_beta:
-            log_w = log_w / _finite_std(scores)[:, None]
+        temperature = th.full_like(scores[:, :1], self.beta)
+        if self.relative_beta > 0:
+            temperature = temperature.clamp_min(self.relative_beta * _finite_std(scores)[:, None])
+        log_w = scores / temperature
         if self.kappa != 0.0:  # MPPI (kappa = 0) needs no density: skip a pass over all candidates
             # ln q(a_k) of the unclamped draw under the current q: ln N(eps) - sum ln std.
             log_q = -0.5 * noise.square().sum((-2, -1)) - std.log().sum((-2, -1))[:, None]

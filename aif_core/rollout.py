@@ -75,6 +75,15 @@ def imagine_step(
     return next_states, extrinsic, epistemic
 
 
+def resolve_particles(n_particles: int | None, propagation: str, ensemble_size: int) -> int:
+    """The particles per candidate: ``n_particles``, or with None one per member for member-fixed
+    propagation (the stratified choice) and 1 for the mixture; checked by :func:`check_propagation`."""
+    if n_particles is None:
+        n_particles = 1 if propagation == "mixture" else ensemble_size
+    check_propagation(propagation, n_particles, ensemble_size)
+    return n_particles
+
+
 def check_propagation(propagation: str, n_particles: int, ensemble_size: int) -> None:
     """``ValueError`` unless ``propagation`` is known and, for member-fixed particles, P is a multiple of
     E."""

@@ -89,15 +89,30 @@ def _copy(value: Any) -> Any:
     return value
 
 
-#: AIF on a 2-core CPU: small networks and planner; solved the sparse Mountain Car in the first planned
-#: episode at seed 0 in a smoke test, about 3 s per 100-decision episode with one thread.
+#: How the cpu profile's models learn and plan (issue 14, chosen on seeds 100-101, never on reported ones):
+#: each fit continues from the last one's weights and stops once 10% held-out data stop improving (5 epochs
+#: without a 1% gain, at most 100 epochs of batch 64), the reward model sees the state reached, and every
+#: candidate is followed by one member-mean particle per member.
+_CPU_MODEL = dict(
+    n_epochs=100,
+    holdout_ratio=0.1,
+    patience=5,
+    cold_start=False,
+    reward_next_state=True,
+    propagation="mean",
+    n_particles=5,
+)
+
+#: AIF on a 2-core CPU: small networks and planner.
 _CPU_AIF = dict(
     ensemble_size=5,
     horizon=20,
     n_candidates=200,
     top_k=20,
     n_iterations=4,
-    n_epochs=30,
+    ig_variance_floor=0.3,
+    batch_size=64,
+    **_CPU_MODEL,
     policy_kwargs=dict(net_arch=[64, 64], reward_net_arch=[64, 64]),
 )
 
@@ -107,7 +122,9 @@ _CPU_CHI = dict(
     horizon=15,
     n_candidates=200,
     n_iterations=4,
-    n_epochs=30,
+    relative_beta=True,
+    model_batch_size=64,
+    **_CPU_MODEL,
     policy_kwargs=dict(net_arch=[64, 64], model_net_arch=[64, 64], reward_net_arch=[64, 64]),
 )
 
@@ -133,8 +150,10 @@ _RANDOM = dict(ensemble_size=2, horizon=1, n_candidates=2, top_k=1, n_iterations
 
 def _model_only(chi: Mapping[str, Any]) -> dict[str, Any]:
     """CHI's model and planner arguments as AIF arguments (AIF's ``net_arch`` is the ensemble's)."""
-    out = {k: v for k, v in chi.items() if k in ("ensemble_size", "horizon", "n_candidates", "n_iterations",
-                                                  "n_epochs", "learning_rate")}  # fmt: skip
+    shared = ("ensemble_size", "horizon", "n_candidates", "n_iterations", "n_epochs", *_CPU_MODEL)
+    out = {k: v for k, v in chi.items() if k in shared}
+    if "model_batch_size" in chi:
+        out["batch_size"] = chi["model_batch_size"]
     arch = chi.get("policy_kwargs", {})
     out["policy_kwargs"] = dict(net_arch=arch["model_net_arch"], reward_net_arch=arch["reward_net_arch"])
     return out
@@ -162,17 +181,21 @@ CPU = Profile(
     },
     hyperparameters={
         "aif": _CPU_AIF,
-        "aif@cup_catch": dict(info_weight=0.1, horizon=12),
-        "aif@half_cheetah_run": dict(info_weight=0.1, horizon=15),
-        "aif@half_cheetah_flip": dict(info_weight=0.1, horizon=15),
+        # Random seed episodes before the first plan, as the original code (5 of 100 on Half-Cheetah; 3 of
+        # this profile's 20 Cup Catch episodes, against the original's 5 of 50).
+        "aif@cup_catch": dict(info_weight=0.1, horizon=12, learning_starts=3 * 250),
+        "aif@half_cheetah_run": dict(info_weight=0.1, horizon=15, learning_starts=5 * 50),
+        "aif@half_cheetah_flip": dict(info_weight=0.1, horizon=15, learning_starts=5 * 50),
         "sac": {},
         "sac_zoo": _ZOO_SAC,
         "random": _RANDOM,
         "chi": _CPU_CHI,
+        "chi@half_cheetah_run": dict(learning_starts=5 * 50),
         # Adaptive compute (§6.2.6): stop once successive iterates differ by < 5 / n_candidates per dim.
         "chi_es": {**_CPU_CHI, "kl_tol": 5 / _CPU_CHI["n_candidates"]},
         # CEM-MPC plans with CHI's model sizes and budget, CEM instead of a SAC prior.
         "cem_mpc": {**_model_only(_CPU_CHI), "top_k": 20},
+        "cem_mpc@half_cheetah_run": dict(learning_starts=5 * 50),
     },
 )
 

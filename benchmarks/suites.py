@@ -68,13 +68,13 @@ SUITES: dict[str, Suite] = {
         Suite(
             "ch3",
             "thesis ch. 3.5: AIF's objectives vs SAC on Mountain Car, Cup Catch, Half-Cheetah, Ant Maze "
-            "(claims 1-5; the thesis used 4 seeds on Ant Maze: add --seeds 0 1 2 3)",
+            "(claims 1-5, 5 seeds; hyperparameters were chosen on seeds 100 and up)",
             tasks=("mountain_car", "cup_catch", "half_cheetah_run", "half_cheetah_flip", "ant_maze"),
             algorithms=(*_CH3_MODEL_FREE, "sac-zoo", "aif-info", "random"),
-            seeds=(0, 1, 2),
+            seeds=(0, 1, 2, 3, 4),
             task_algorithms={
                 "mountain_car": (*_CH3_MODEL_FREE, "sac-zoo"),
-                "cup_catch": _CH3_MODEL_FREE,
+                "cup_catch": (*_CH3_MODEL_FREE, "random"),
                 "half_cheetah_run": ("aif", "sac"),
                 "half_cheetah_flip": ("aif", "sac"),
                 "ant_maze": ("aif-info", "random"),
@@ -83,10 +83,10 @@ SUITES: dict[str, Suite] = {
         Suite(
             "ch6",
             "thesis ch. 6.2.5: CHI on the point mass with a goal change; CHI vs SAC, CEM-MPC, AIF on "
-            "Half-Cheetah run (claims 6-7)",
+            "Half-Cheetah run (claims 6-7, 5 seeds)",
             tasks=("point_mass", "half_cheetah_run"),
             algorithms=("chi", "sac", "cem-mpc", "aif"),
-            seeds=(0, 1, 2),
+            seeds=(0, 1, 2, 3, 4),
             task_algorithms={"point_mass": ("chi", "chi-es")},
         ),
         Suite(

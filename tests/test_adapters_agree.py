@@ -41,6 +41,8 @@ def adapters():
         optim_steps=ITERATIONS,
         num_candidates=CANDIDATES,
         top_k=TOP_K,
+        propagation=policy.propagation,
+        n_particles=policy.n_particles,
     )
     return policy, planner, world_model
 

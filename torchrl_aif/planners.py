@@ -20,6 +20,7 @@ from torchrl.modules.planners import MPCPlannerBase
 
 from aif_core import Objective, PlanResult, SequencePlanner, SequenceScores, score_sequences
 from aif_core.priors import amortised_prior
+from aif_core.rollout import resolve_particles
 from torchrl_aif._utils import check_world_model_specs
 from torchrl_aif.envs import AIFModelEnv
 from torchrl_aif.world_model import EnsembleWorldModel
@@ -60,8 +61,12 @@ class EFEPlanner(MPCPlannerBase):
         num_candidates (int): candidates N per iteration. Defaults to 700.
         top_k (int): CEM elites M. Defaults to 70.
         update (str): ``"cem"`` or ``"mirror"``. Defaults to ``"cem"``.
-        n_particles (int): particles per candidate. Defaults to 1.
-        kappa, beta, momentum, init_std, min_std, kl_tol: see :class:`aif_core.SequencePlanner`.
+        n_particles (int, optional): particles per candidate; None (default) gives 1 for the
+            ``"mixture"`` and one per member otherwise.
+        propagation (str): ``"mean"`` (default, as ``sb3_aif.AIF``), ``"ts"`` or ``"mixture"``, see
+            :mod:`aif_core.rollout`.
+        kappa, beta, momentum, init_std, min_std, kl_tol, relative_beta, keep_elites: see
+            :class:`aif_core.SequencePlanner`.
         policy_prior (TensorDictModuleBase, optional): the amortised policy initialising q (see above).
         prior_loc_key, prior_scale_key, prior_action_key (NestedKey): the prior's entries read.
         generator (torch.Generator, optional): generator of all draws; defaults to torch's global one.
@@ -99,13 +104,16 @@ class EFEPlanner(MPCPlannerBase):
         num_candidates: int = 700,
         top_k: int = 70,
         update: Literal["cem", "mirror"] = "cem",
-        n_particles: int = 1,
+        n_particles: int | None = None,
+        propagation: str = "mean",
         kappa: float = 0.0,
         beta: float = 1.0,
         momentum: float = 0.0,
         init_std: float = 1.0,
         min_std: float = 0.0,
         kl_tol: float | None = None,
+        relative_beta: float = 0.0,
+        keep_elites: float = 0.0,
         policy_prior: TensorDictModuleBase | None = None,
         prior_loc_key: NestedKey = "loc",
         prior_scale_key: NestedKey = "scale",
@@ -133,7 +141,8 @@ class EFEPlanner(MPCPlannerBase):
         super().__init__(env=env, action_key=action_key)
         self.world_model = world_model
         self.objective = objective
-        self.n_particles = n_particles
+        self.n_particles = resolve_particles(n_particles, propagation, ensemble.ensemble_size)
+        self.propagation = propagation
         self.sequence_planner = SequencePlanner(
             ensemble.action_dim,
             horizon=planning_horizon,
@@ -147,6 +156,8 @@ class EFEPlanner(MPCPlannerBase):
             init_std=init_std,
             min_std=min_std,
             kl_tol=kl_tol,
+            relative_beta=relative_beta,
+            keep_elites=keep_elites,
         )
         self.policy_prior = policy_prior
         self.prior_loc_key = prior_loc_key
@@ -164,20 +175,19 @@ class EFEPlanner(MPCPlannerBase):
         obs = tensordict.get(self.world_model.observation_key)
         return obs.reshape(-1, self.world_model.ensemble.state_dim), obs.shape[:-1]
 
-    def _score_fn(self, states: th.Tensor):
-        """The ``aif_core`` score of (B, N, H, A) core-space candidates from ``states``."""
+    def _scores(self, states: th.Tensor, actions: th.Tensor) -> SequenceScores:
+        """:func:`aif_core.score_sequences` of (B, N, H, A) core-space candidates from (B, S) ``states``."""
         wm = self.world_model
+        return score_sequences(
+            wm.ensemble, wm.core_reward_fn, self.objective, states, actions, self.n_particles, self.generator,
+            self.propagation,
+        )  # fmt: skip
+
+    def _score_fn(self, states: th.Tensor):
+        """The score of (B, N, H, A) core-space candidates from ``states``, for the planner."""
 
         def score(actions: th.Tensor) -> th.Tensor:
-            return score_sequences(
-                wm.ensemble,
-                wm.core_reward_fn,
-                self.objective,
-                states,
-                actions,
-                self.n_particles,
-                self.generator,
-            ).score
+            return self._scores(states, actions).score
 
         return score
 
@@ -192,9 +202,7 @@ class EFEPlanner(MPCPlannerBase):
         states, batch = self._states(tensordict)
         wm = self.world_model
         core = wm.scale_action(actions).reshape(states.shape[0], *actions.shape[-3:])
-        scores = score_sequences(
-            wm.ensemble, wm.core_reward_fn, self.objective, states, core, self.n_particles, self.generator
-        )
+        scores = self._scores(states, core)
         n = actions.shape[-3]
         return SequenceScores(
             *(t.reshape(*batch, n) for t in (scores.score, scores.extrinsic, scores.epistemic))

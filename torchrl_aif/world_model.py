@@ -199,5 +199,5 @@ class EnsembleWorldModel(TensorDictModule):
         actions = self.scale_action(action)
         self.ensemble.fit_normalizers(observation, actions, next_observation)
         if self.reward_model is not None:
-            self.reward_model.fit_normalizers(observation, actions)
+            self.reward_model.fit_normalizers(observation, actions, next_states=next_observation)
         self.module.normalizers_fitted.fill_(True)

@@ -68,7 +68,8 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
     :param n_candidates: CEM candidates N (thesis: 700).
     :param top_k: CEM elites M (thesis: 70).
     :param n_iterations: CEM iterations I (thesis: 7).
-    :param n_particles: particles P per candidate; the scores are averaged over them.
+    :param n_particles: particles P per candidate, the scores averaged over them; None: one per member
+        (``propagation`` "ts"/"mean") or 1 ("mixture").
     :param momentum: CEM momentum in [0, 1).
     :param min_std: floor of CEM's refitted spread, so that q never collapses onto one sequence.
     :param keep_elites: share of the candidates replaced at each CEM iteration by the last iteration's best
@@ -77,7 +78,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         step), "ts" (each particle keeps one member, PETS' trajectory sampling) or "mean" (each keeps one
         member's mean); see :mod:`aif_core.rollout`. With "ts"/"mean", ``n_particles`` must be a multiple of
         ``ensemble_size``.
-    :param n_epochs: model training epochs per fit (thesis: 100).
+    :param n_epochs: model training epochs per fit (thesis: 100); the most, with ``patience``.
     :param learning_rate: Adam learning rate of the model fits (thesis: 1e-3), or a schedule.
     :param batch_size: minibatch size of the model fits.
     :param holdout_ratio: share of the data held out to keep each member's best epoch; 0 (thesis) trains
@@ -120,25 +121,25 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         preferred_reward: float | None = None,
         preferred_reward_std: float = 1.0,
         ig_estimator: str = "kl",
-        ig_variance_floor: float = 0.0,
+        ig_variance_floor: float = 0.3,
         ensemble_size: int = 5,
         horizon: int = 30,
         n_candidates: int = 700,
         top_k: int = 70,
         n_iterations: int = 7,
-        n_particles: int = 1,
+        n_particles: int | None = None,
         momentum: float = 0.0,
         min_std: float = 0.0,
         keep_elites: float = 0.0,
-        propagation: str = "mixture",
+        propagation: str = "mean",
         n_epochs: int = 100,
         learning_rate: float | Schedule = 1e-3,
-        batch_size: int = 256,
-        holdout_ratio: float = 0.0,
-        cold_start: bool = True,
-        patience: int | None = None,
+        batch_size: int = 64,
+        holdout_ratio: float = 0.1,
+        cold_start: bool = False,
+        patience: int | None = 5,
         model_weight_decay: float = 0.0,
-        reward_next_state: bool = False,
+        reward_next_state: bool = True,
         buffer_size: int = 1_000_000,
         learning_starts: int | None = None,
         train_freq: int | tuple[int, str] = (1, "episode"),

@@ -68,12 +68,12 @@ class AIFPolicy(ModelScoring, BasePolicy):
         n_candidates: int = 700,
         top_k: int = 70,
         n_iterations: int = 7,
-        n_particles: int = 1,
+        n_particles: int | None = None,
         momentum: float = 0.0,
         min_std: float = 0.0,
         keep_elites: float = 0.0,
-        propagation: str = "mixture",
-        reward_next_state: bool = False,
+        propagation: str = "mean",
+        reward_next_state: bool = True,
         reward_fn: RewardFn | None = None,
     ) -> None:
         super().__init__(observation_space, action_space, squash_output=True)

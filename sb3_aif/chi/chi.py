@@ -112,24 +112,28 @@ class CHI(PlannedActing, SAC):
     :param horizon: planning horizon H.
     :param n_candidates: sequences K per iteration.
     :param n_iterations: most mirror-descent iterations I per step.
-    :param n_particles: trajectory samples P per sequence.
+    :param n_particles: trajectory samples P per sequence in the expectation of eq. 6.23; None: one per
+        member (``propagation`` "ts"/"mean") or 1 ("mixture").
     :param kappa: entropy weight kappa of eq. 6.22 (0: MPPI).
-    :param beta: inverse step size beta of eq. 6.22 (> 0): weights exp(R_k / beta). Set it on the scale of
-        the imagined-return differences between candidates: far below them the weights pick one candidate
-        and the plan collapses onto it (on Half-Cheetah run, beta=1 did; see the README's results).
+    :param beta: inverse step size beta of eq. 6.22 (> 0): weights exp(R_k / beta), in return units. Alone
+        (``relative_beta=0``) it must be set on the scale of the imagined-return differences between
+        candidates: far below them the weights pick one candidate and the plan collapses onto it (on
+        Half-Cheetah run, beta=1 did; see the README's results).
     :param momentum: share of the previous mean and std kept at each refit.
     :param kl_tol: stop iterating once KL(q_i || q_{i-1}) per dimension is below this; None: never. Keep it
         well above the sampling floor 1 / n_candidates (e.g. 5 / n_candidates).
     :param std_tol: skip iterating where the mean amortised spread is below this; None: never.
-    :param relative_beta: the mirror-descent temperature is ``beta`` times the standard deviation of the
-        candidates' scores at each iteration, so beta has no units (:class:`aif_core.SequencePlanner`).
+    :param relative_beta: c >= 0: the mirror-descent temperature is max(beta, c x the standard deviation of
+        the candidates' scores) at each iteration, so the weights never collapse onto one candidate
+        whatever the reward's scale, while beta stays the return difference below which candidates count
+        as equal (:class:`aif_core.SequencePlanner`); 0: the thesis' plain beta.
     :param keep_elites: share of the candidates replaced at each iteration by the last iteration's best.
     :param propagation: "mixture", "ts" or "mean" particles (:mod:`aif_core.rollout`); with "ts"/"mean",
         ``n_particles`` must be a multiple of ``ensemble_size``.
     :param terminal_value: add SAC's value of the imagined final state, min_i Q_i(s_H, actor mean), after
         the horizon, and discount the imagined rewards by ``gamma`` (the thesis' closing remark on CHI;
         TD-MPC's practice). Needs ``objective="reward"``.
-    :param n_epochs: model training epochs per fit (thesis: 100).
+    :param n_epochs: model training epochs per fit (thesis: 100); the most, with ``patience``.
     :param model_learning_rate: Adam learning rate of the model fits (thesis: 1e-3), or a schedule.
     :param model_batch_size: minibatch size of the model fits.
     :param holdout_ratio: share of the data held out to keep each member's best epoch; 0 trains for exactly
@@ -185,29 +189,29 @@ class CHI(PlannedActing, SAC):
         preferred_reward: float | None = None,
         preferred_reward_std: float = 1.0,
         ig_estimator: str = "kl",
-        ig_variance_floor: float = 0.0,
+        ig_variance_floor: float = 0.3,
         ensemble_size: int = 5,
         horizon: int = 30,
         n_candidates: int = 700,
         n_iterations: int = 7,
-        n_particles: int = 1,
+        n_particles: int | None = None,
         kappa: float = 0.0,
         beta: float = 1.0,
         momentum: float = 0.0,
         kl_tol: float | None = None,
         std_tol: float | None = None,
-        relative_beta: bool = False,
+        relative_beta: float = 1.0,
         keep_elites: float = 0.0,
-        propagation: str = "mixture",
+        propagation: str = "mean",
         terminal_value: bool = False,
         n_epochs: int = 100,
         model_learning_rate: float | Schedule = 1e-3,
-        model_batch_size: int = 256,
-        holdout_ratio: float = 0.0,
-        cold_start: bool = True,
-        patience: int | None = None,
+        model_batch_size: int = 64,
+        holdout_ratio: float = 0.1,
+        cold_start: bool = False,
+        patience: int | None = 5,
         model_weight_decay: float = 0.0,
-        reward_next_state: bool = False,
+        reward_next_state: bool = True,
         model_train_freq: int | tuple[int, str] = (1, "episode"),
         reward_fn: RewardFn | None = None,
         _init_setup_model: bool = True,

@@ -84,7 +84,7 @@ class CHIPolicy(ModelScoring, SACPolicy):
     :param momentum: share of the previous mean and std kept at each refit.
     :param kl_tol: early stop on the KL between successive iterates (see above), or None.
     :param std_tol: skip planning where the amortised spread is below this (see above), or None.
-    :param relative_beta: temperature ``beta`` times the spread of the candidates' scores.
+    :param relative_beta: c >= 0: temperature max(beta, c x the spread of the candidates' scores).
     :param keep_elites: share of the candidates replaced by the last iteration's best.
     :param propagation: particle propagation, "mixture", "ts" or "mean" (:mod:`aif_core.rollout`).
     :param terminal_value: add ``gamma ** H`` times SAC's value min_i Q_i(s_H, actor mean) of the imagined
@@ -120,18 +120,18 @@ class CHIPolicy(ModelScoring, SACPolicy):
         horizon: int = 30,
         n_candidates: int = 700,
         n_iterations: int = 7,
-        n_particles: int = 1,
+        n_particles: int | None = None,
         kappa: float = 0.0,
         beta: float = 1.0,
         momentum: float = 0.0,
         kl_tol: float | None = None,
         std_tol: float | None = None,
-        relative_beta: bool = False,
+        relative_beta: float = 1.0,
         keep_elites: float = 0.0,
-        propagation: str = "mixture",
+        propagation: str = "mean",
         terminal_value: bool = False,
         gamma: float = 0.99,
-        reward_next_state: bool = False,
+        reward_next_state: bool = True,
         reward_fn: RewardFn | None = None,
     ) -> None:
         super().__init__(

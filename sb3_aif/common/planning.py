@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch as th
 
 from aif_core import GaussianEnsemble, Objective, RewardFn, RewardModel, score_sequences
-from aif_core.rollout import SequenceScores, ValueFn, check_propagation
+from aif_core.rollout import SequenceScores, ValueFn, resolve_particles
 
 #: Seed of the generator behind ``predict(..., deterministic=True)``: the same observation and weights
 #: always give the same action, also after save/load.
@@ -33,15 +33,15 @@ class ModelScoring:
         activation_fn: type[th.nn.Module],
         reward_net_arch: list[int],
         reward_fn: RewardFn | None,
-        n_particles: int,
+        n_particles: int | None,
         propagation: str = "mixture",
         reward_next_state: bool = False,
     ) -> None:
         """Set ``ensemble``, ``reward_model`` (None when ``reward_fn`` is given; a model of the state
-        reached with ``reward_next_state``), ``reward_fn``, ``n_particles`` and ``propagation``
-        (``ValueError`` unless they fit the ensemble, :func:`aif_core.rollout.check_propagation`)."""
-        check_propagation(propagation, n_particles, ensemble_size)
-        self.n_particles = n_particles
+        reached with ``reward_next_state``), ``reward_fn``, ``n_particles`` (None: one per member, or 1
+        for the mixture) and ``propagation`` (``ValueError`` unless they fit the ensemble,
+        :func:`aif_core.rollout.resolve_particles`)."""
+        self.n_particles = resolve_particles(n_particles, propagation, ensemble_size)
         self.propagation = propagation
         self.reward_fn = reward_fn
         self.ensemble = GaussianEnsemble(state_dim, action_dim, ensemble_size, net_arch, activation_fn)

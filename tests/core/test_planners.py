@@ -154,3 +154,60 @@ def test_mirror_weights_finite_property(scale, beta, kappa):
         lambda a: scale * a.sum((-2, -1)), th.zeros(2, 2, 1), generator=th.Generator().manual_seed(0)
     )
     assert th.isfinite(result.mean).all() and th.isfinite(result.std).all()
+
+
+def _weights_ess(planner: SequencePlanner, scores: th.Tensor) -> float:
+    noise = th.zeros(1, scores.shape[1], 1, 1)
+    w = planner._weights(noise, th.ones(1, 1, 1), scores)
+    return (1.0 / w.square().sum()).item()
+
+
+def test_relative_temperature_is_scale_free_and_keeps_the_sample_alive():
+    scores = th.randn(1, 200, generator=th.Generator().manual_seed(0)) * 14.0
+    plain = SequencePlanner(1, 2, 200, 1, update="mirror", beta=1.0)
+    relative = SequencePlanner(1, 2, 200, 1, update="mirror", beta=1.0, relative_beta=1.0)
+    # Returns spread by 14 on a temperature of 1: the plain weights pick a handful of candidates.
+    assert _weights_ess(plain, scores) < 5
+    # exp(z) on standardised scores: the same effective sample size whatever the scale, a sizeable share
+    # of N (N / e in the limit of many normal scores; about N / 4 for this sample of 200).
+    ess = [_weights_ess(relative, scale * scores) for scale in (1.0, 1e3, 1e6)]
+    assert ess == pytest.approx([ess[0]] * 3, rel=1e-4)
+    assert 200 / 6 < ess[0] < 200 / 2
+    planner = SequencePlanner(1, 3, 64, 3, update="mirror", beta=1e-9, relative_beta=1.0)
+    plans = [
+        planner.plan(
+            lambda a, s=scale: s * quadratic(th.full((1, 3, 1), 0.4))(a),
+            th.zeros(1, 3, 1),
+            generator=th.Generator().manual_seed(1),
+        ).mean
+        for scale in (1.0, 1e4)
+    ]
+    th.testing.assert_close(plans[0], plans[1], rtol=1e-5, atol=1e-6)
+
+
+def test_beta_floors_the_relative_temperature():
+    # Scores that differ far less than beta: the weights stay uniform, as with the plain beta.
+    scores = 1e-3 * th.randn(1, 100, generator=th.Generator().manual_seed(0))
+    planner = SequencePlanner(1, 2, 100, 1, update="mirror", beta=1.0, relative_beta=1.0)
+    assert _weights_ess(planner, scores) == pytest.approx(100, rel=1e-3)
+    with pytest.raises(ValueError, match="relative_beta"):
+        SequencePlanner(1, 2, 100, 1, update="mirror", relative_beta=-1.0)
+
+
+@pytest.mark.parametrize("update", ["cem", "mirror"])
+def test_kept_elites_are_scored_again_so_the_best_score_never_drops(update):
+    # A deterministic score: with the previous best among the candidates, the best cannot get worse.
+    th.manual_seed(0)
+    seen = []
+
+    def score(actions):
+        values = quadratic(th.full((2, 4, 1), 0.7))(actions)
+        seen.append(values.max(1).values)
+        return values
+
+    planner = SequencePlanner(1, 4, 50, 6, update=update, top_k=10, beta=0.1, keep_elites=0.1)
+    planner.plan(score, th.zeros(2, 4, 1))
+    best = th.stack(seen)
+    assert (best[1:] >= best[:-1] - 1e-6).all()
+    with pytest.raises(ValueError, match="keep_elites"):
+        SequencePlanner(1, 4, 50, 6, top_k=10, keep_elites=1.0)

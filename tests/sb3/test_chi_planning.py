@@ -272,9 +272,31 @@ def test_models_fit_the_replay_buffer():
     assert states.shape == (100, 2) and rewards.shape == (100,)
     with th.no_grad():
         predicted, _ = model.policy.ensemble.next_state_moments(states, actions)
-        reward = model.policy.reward_model(states, actions)
+        reward = model.policy.reward_model(states, actions, next_states)
     # The true dynamics move by 0.05 * a per step; the reward is minus the distance after the move.
     th.testing.assert_close(next_states, (states + SPEED * actions).clamp(0, 1), atol=1e-5, rtol=0)
     # Errors well below a step (0.05) and the spread of the rewards: no row is paired with the wrong step.
     assert (predicted.mean(0) - next_states).abs().mean() < 0.005
     assert (reward - rewards).abs().mean() < 0.3 * rewards.std()
+
+
+def test_terminal_value_is_the_critic_at_the_imagined_final_state():
+    # Zero reward: a sequence's score is gamma^H times SAC's value of where the model says it ends.
+    policy = linear_policy(reward_fn=lambda s, a, n: th.zeros(s.shape[:1]), terminal_value=True, gamma=0.9)
+    states = th.tensor([[0.1, -0.2]])
+    actions = th.rand(1, 6, policy.planner.horizon, 2, generator=th.Generator().manual_seed(0)) * 2 - 1
+    scores = policy.score_sequences(states, actions, None, policy.gamma, policy.value)
+    final = states[:, None] + SPEED * actions.sum(2)  # (1, N, 2): the linear model's mean trajectory
+    with th.no_grad():
+        q = th.cat(policy.critic(final[0], policy.actor(final[0], deterministic=True)), dim=1)
+    expected = 0.9**policy.planner.horizon * q.min(dim=1).values
+    th.testing.assert_close(scores.score[0], expected, atol=1e-4, rtol=1e-4)
+    with th.no_grad():
+        th.testing.assert_close(policy.value(final[0]), q.min(dim=1).values)
+
+
+def test_terminal_value_needs_the_reward_objective():
+    from aif_core import Objective
+
+    with pytest.raises(ValueError, match="objective='reward'"):
+        linear_policy(terminal_value=True, objective=Objective("feef"))

@@ -94,16 +94,20 @@ class TestPlannerContract:
 
 class TestMathsLivesOnce:
     @pytest.mark.parametrize("objective", ["feef", "efe", "variance", "info"])
-    def test_scores_equal_core(self, make_world_model, objective):
-        env, wm, planner = _planner(make_world_model, objective, n_particles=2)
+    @pytest.mark.parametrize(("propagation", "n_particles"), [("mixture", 2), ("mean", 8), ("ts", 4)])
+    def test_scores_equal_core(self, make_world_model, objective, propagation, n_particles):
+        env, wm, planner = _planner(
+            make_world_model, objective, n_particles=n_particles, propagation=propagation
+        )
         td = env.reset(TensorDict({"observation": th.randn(3, 1)}, [3]))
         actions = LOW + (HIGH - LOW) * th.rand(3, 10, 4, 1)
         th.manual_seed(7)
         scores = planner.score_candidates(td, actions)
         th.manual_seed(7)
         core = score_sequences(
-            wm.ensemble, wm.reward_model, Objective(objective), td["observation"], _to_core(actions), 2
-        )
+            wm.ensemble, wm.reward_model, Objective(objective), td["observation"], _to_core(actions),
+            n_particles, propagation=propagation,
+        )  # fmt: skip
         th.testing.assert_close(scores.score, core.score)
         th.testing.assert_close(scores.extrinsic, core.extrinsic)
         th.testing.assert_close(scores.epistemic, core.epistemic)
@@ -119,7 +123,17 @@ class TestMathsLivesOnce:
         th.manual_seed(11)
         with th.no_grad():
             result = core_planner.plan(
-                lambda a: score_sequences(wm.ensemble, wm.reward_model, objective, obs, a).score,
+                lambda a: (
+                    score_sequences(
+                        wm.ensemble,
+                        wm.reward_model,
+                        objective,
+                        obs,
+                        a,
+                        planner.n_particles,
+                        propagation=planner.propagation,
+                    ).score
+                ),
                 *core_planner.initial(3),
             )
         th.testing.assert_close(action, LOW + 0.5 * (result.mean[:, 0] + 1.0) * (HIGH - LOW))

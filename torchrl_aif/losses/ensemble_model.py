@@ -175,7 +175,7 @@ class EnsembleModelLoss(LossModule):
         )
         out = {"loss_dynamics": loss_dynamics, "dynamics_nll": member_nll.detach().mean()}
         if wm.reward_model is not None:
-            out["loss_reward"] = reward_loss(wm.reward_model, obs, actions, reward)
+            out["loss_reward"] = reward_loss(wm.reward_model, obs, actions, reward, next_obs)
         td_out = TensorDict(out, [])
         self._clear_weakrefs(tensordict, td_out)
         return td_out
