@@ -63,8 +63,9 @@ class EnsembleLinear(nn.Module):
         nn.init.uniform_(self.bias, -bound, bound)
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        """(E, B, in) -> (E, B, out)."""
-        return th.baddbmm(self.bias, x, self.weight)
+        """(E', B, in) -> (E', B, out) with the first E' <= E members (views, no copy)."""
+        n = x.shape[0]
+        return th.baddbmm(self.bias[:n], x, self.weight[:n])
 
 
 class GaussianEnsemble(nn.Module):
@@ -82,6 +83,9 @@ class GaussianEnsemble(nn.Module):
     :param activation: hidden activation class (thesis: swish, i.e. SiLU).
     :param init_max_logvar: initial upper log-variance bound, in normalised units.
     :param init_min_logvar: initial lower log-variance bound, in normalised units.
+    :param n_elites: members that predict (PETS/MBPO's elites): every member is trained, and after a fit
+        with a held-out split the best ``n_elites`` by held-out error move to the front
+        (:meth:`select_elites`) and alone make the predictions; None: all ``ensemble_size``.
     """
 
     def __init__(
@@ -93,13 +97,18 @@ class GaussianEnsemble(nn.Module):
         activation: type[nn.Module] = nn.SiLU,
         init_max_logvar: float = 0.5,
         init_min_logvar: float = -10.0,
+        n_elites: int | None = None,
     ) -> None:
         super().__init__()
         if ensemble_size < 1:
             raise ValueError(f"ensemble_size must be >= 1, got {ensemble_size}")
+        if n_elites is not None and not 1 <= n_elites <= ensemble_size:
+            raise ValueError(f"n_elites must be in [1, ensemble_size={ensemble_size}], got {n_elites}")
         self.state_dim = state_dim
         self.action_dim = action_dim
         self.ensemble_size = ensemble_size
+        #: Members that predict: the first ``n_members`` (the elites after :meth:`select_elites`).
+        self.n_members = ensemble_size if n_elites is None else n_elites
         self.init_max_logvar = init_max_logvar
         self.init_min_logvar = init_min_logvar
         sizes = [state_dim + action_dim, *hidden_sizes]
@@ -133,20 +142,30 @@ class GaussianEnsemble(nn.Module):
     def forward(self, states: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Moments of every member's prediction of the normalised delta.
 
-        :param states: (B, S), evaluated by every member (same input for all members, SPEC §2), or
-            (E, B, S), one batch per member (used in training on bootstraps).
-        :param actions: (B, A) or (E, B, A), matching ``states``.
-        :return: mean and log-variance, each (E, B, S), in normalised delta units.
+        :param states: (B, S), evaluated by every predicting member (same input for all members, SPEC §2),
+            or (E', B, S), one batch for each of the first E' members (training on bootstraps: all E).
+        :param actions: (B, A) or (E', B, A), matching ``states``.
+        :return: mean and log-variance, each (E', B, S) with E' = ``n_members`` for 2-D inputs, in
+            normalised delta units.
         """
         x = self.input_normalizer(th.cat([states, actions], -1))
         if x.dim() == 2:
-            x = x.expand(self.ensemble_size, *x.shape)
+            x = x.expand(self.n_members, *x.shape)
         for layer in self.hidden:
             x = self.activation(layer(x))
         mean, logvar = self.head(x).chunk(2, dim=-1)
-        logvar = self.max_logvar - F.softplus(self.max_logvar - logvar)
-        logvar = self.min_logvar + F.softplus(logvar - self.min_logvar)
+        n = x.shape[0]
+        logvar = self.max_logvar[:n] - F.softplus(self.max_logvar[:n] - logvar)
+        logvar = self.min_logvar[:n] + F.softplus(logvar - self.min_logvar[:n])
         return mean, logvar
+
+    @th.no_grad()
+    def select_elites(self, errors: th.Tensor) -> None:
+        """Move the members with the lowest (E,) held-out ``errors`` to the front, in order, so that the
+        first ``n_members`` are the elites."""
+        order = th.argsort(errors)
+        for param in self.parameters():
+            param.copy_(param[order])
 
     def next_state_moments(self, states: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Per-member mean and variance of s_{t+1} in raw state units, each (E, B, S)."""
@@ -170,7 +189,7 @@ class GaussianEnsemble(nn.Module):
         :return: (B, S) sampled next states in raw units.
         """
         n = states.shape[0]
-        member = th.randint(self.ensemble_size, (1, n, 1), device=states.device, generator=generator)
+        member = th.randint(mean.shape[0], (1, n, 1), device=states.device, generator=generator)
         member = member.expand(1, n, self.state_dim)
         mu = mean.gather(0, member)[0]
         std = (0.5 * logvar.gather(0, member)[0]).exp()
@@ -193,9 +212,9 @@ class GaussianEnsemble(nn.Module):
         :return: (M, S) sampled next states in raw units.
         """
         n = states.shape[0]
-        share = -(-n // self.ensemble_size)
+        share = -(-n // self.n_members)
         order = th.randperm(n, device=states.device, generator=generator)
-        index = th.cat([order, order[: share * self.ensemble_size - n]]).view(self.ensemble_size, share)
+        index = th.cat([order, order[: share * self.n_members - n]]).view(self.n_members, share)
         mean, logvar = self(states[index], actions[index])
         noise = th.randn(mean.shape, device=mean.device, dtype=mean.dtype, generator=generator)
         delta = self.delta_normalizer.inverse(mean + (0.5 * logvar).exp() * noise).reshape(-1, self.state_dim)
@@ -208,6 +227,7 @@ class GaussianEnsemble(nn.Module):
         return self.max_logvar.sum() - self.min_logvar.sum()
 
     def matmul_flops(self, n_rows: int) -> int:
-        """Multiply-add FLOPs (2 per MAC) of one forward pass of all members on ``n_rows`` inputs."""
+        """Multiply-add FLOPs (2 per MAC) of one forward pass of the predicting members on ``n_rows``
+        inputs."""
         sizes = [layer.weight.shape[1:] for layer in [*self.hidden, self.head]]
-        return 2 * self.ensemble_size * n_rows * sum(i * o for i, o in sizes)
+        return 2 * self.n_members * n_rows * sum(i * o for i, o in sizes)

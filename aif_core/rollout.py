@@ -75,26 +75,27 @@ def imagine_step(
     return next_states, extrinsic, epistemic
 
 
-def resolve_particles(n_particles: int | None, propagation: str, ensemble_size: int) -> int:
-    """The particles per candidate: ``n_particles``, or with None one per member for member-fixed
-    propagation (the stratified choice) and 1 for the mixture; checked by :func:`check_propagation`."""
+def resolve_particles(n_particles: int | None, propagation: str, n_members: int) -> int:
+    """The particles per candidate: ``n_particles``, or with None one per predicting member for
+    member-fixed propagation (the stratified choice) and 1 for the mixture; checked by
+    :func:`check_propagation`."""
     if n_particles is None:
-        n_particles = 1 if propagation == "mixture" else ensemble_size
-    check_propagation(propagation, n_particles, ensemble_size)
+        n_particles = 1 if propagation == "mixture" else n_members
+    check_propagation(propagation, n_particles, n_members)
     return n_particles
 
 
-def check_propagation(propagation: str, n_particles: int, ensemble_size: int) -> None:
+def check_propagation(propagation: str, n_particles: int, n_members: int) -> None:
     """``ValueError`` unless ``propagation`` is known and, for member-fixed particles, P is a multiple of
     E."""
     if propagation not in PROPAGATIONS:
         raise ValueError(f"unknown propagation {propagation!r}; choose one of {PROPAGATIONS}")
     if n_particles < 1:
         raise ValueError(f"n_particles must be >= 1, got {n_particles}")
-    if propagation != "mixture" and n_particles % ensemble_size != 0:
+    if propagation != "mixture" and n_particles % n_members != 0:
         raise ValueError(
             f"propagation={propagation!r} deals the particles to the members in equal shares: n_particles "
-            f"must be a multiple of the ensemble size {ensemble_size}, got {n_particles}"
+            f"must be a multiple of the ensemble size {n_members} (its elites, if set), got {n_particles}"
         )
 
 
@@ -131,7 +132,7 @@ def score_sequences(
         raise ValueError(
             f"states must have shape ({n_batch}, {ensemble.state_dim}), got {tuple(states.shape)}"
         )
-    check_propagation(propagation, n_particles, ensemble.ensemble_size)
+    check_propagation(propagation, n_particles, ensemble.n_members)
     if propagation == "mixture":
         return _score_mixture(
             ensemble, reward_fn, objective, states, actions, n_particles, generator, discount, terminal_value
@@ -183,7 +184,7 @@ def _score_member_fixed(
     terminal_value: ValueFn | None,
 ) -> SequenceScores:
     n_batch, n_cand, horizon, action_dim = actions.shape
-    n_members, state_dim = ensemble.ensemble_size, ensemble.state_dim
+    n_members, state_dim = ensemble.n_members, ensemble.state_dim
     # Particles laid out (E, B, N, k): member e's particles form batch e of every batched matmul.
     shape = (n_members, n_batch, n_cand, n_particles // n_members)
     x = states[None, :, None, None, :].expand(*shape, state_dim).reshape(n_members, -1, state_dim)

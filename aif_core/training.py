@@ -36,7 +36,8 @@ class FitResult:
         (reward), members averaged; else None.
     :param n_train: training rows.
     :param holdout_mse: with a holdout, the kept weights' held-out squared error of the mean in normalised
-        units, members averaged (1 is the error of predicting the data's mean); else None.
+        units, averaged over the predicting members (the elites; 1 is the error of predicting the data's
+        mean); else None.
     :param n_epochs: epochs run (fewer than asked when patience stopped the fit).
     :param n_steps: gradient steps taken.
     """
@@ -208,7 +209,8 @@ def fit_ensemble(
         train_loss = th.stack(losses).mean().item()
         if len(hold_idx) > 0:
             with th.no_grad():
-                mean, logvar = model(states[hold_idx], actions[hold_idx])
+                hold_s, hold_a = (x[hold_idx].expand(n_members, -1, -1) for x in (states, actions))
+                mean, logvar = model(hold_s, hold_a)  # every member, elites or not
                 mse = (mean - targets[hold_idx]).square().mean((-2, -1))
                 better, stop = stopper.update(mse)
                 best_nll = th.where(better, gaussian_nll(mean, logvar, targets[hold_idx]), best_nll)
@@ -220,7 +222,10 @@ def fit_ensemble(
         with th.no_grad():
             for name, param in model.named_parameters():
                 param.copy_(best_state[name])
-        holdout, mse = best_nll.mean().item(), stopper.best.mean().item()
+        if model.n_members < n_members:
+            model.select_elites(stopper.best)
+        elites = stopper.best.sort().values[: model.n_members]
+        holdout, mse = best_nll.mean().item(), elites.mean().item()
         return FitResult(train_loss, holdout, len(train_idx), mse, epochs, steps)
     return FitResult(train_loss, None, len(train_idx), None, epochs, steps)
 

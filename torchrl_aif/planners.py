@@ -141,7 +141,7 @@ class EFEPlanner(MPCPlannerBase):
         super().__init__(env=env, action_key=action_key)
         self.world_model = world_model
         self.objective = objective
-        self.n_particles = resolve_particles(n_particles, propagation, ensemble.ensemble_size)
+        self.n_particles = resolve_particles(n_particles, propagation, ensemble.n_members)
         self.propagation = propagation
         self.sequence_planner = SequencePlanner(
             ensemble.action_dim,

@@ -53,7 +53,7 @@ class _WorldModelNet(nn.Module):
         self, observation: th.Tensor, action: th.Tensor
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
         batch = observation.shape[:-1]
-        n_members, state_dim = self.ensemble.ensemble_size, self.ensemble.state_dim
+        n_members, state_dim = self.ensemble.n_members, self.ensemble.state_dim
         states = observation.reshape(-1, state_dim)
         actions = self.scale_action(action).reshape(-1, self.ensemble.action_dim)
         mean, logvar = self.ensemble(states, actions)

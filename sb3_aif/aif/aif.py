@@ -33,6 +33,7 @@ _POLICY_ARGUMENTS = (
     "keep_elites",
     "propagation",
     "reward_next_state",
+    "n_elites",
     "reward_fn",
 )
 
@@ -43,8 +44,10 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
     Each step plans an action sequence that maximises -F~_pi = sum_tau [info_weight * IG_tau -
     extrinsic_weight * KL_tau] (eq. 3.18) through the learned models and executes its first action.
     Learning (§3.4.6): random actions for ``learning_starts`` steps (default: the first episode), then after
-    every ``train_freq`` the ensemble and the reward model are fitted on the whole replay buffer for
-    ``n_epochs``; actions are planned once the models have been fitted.
+    every ``train_freq`` the ensemble and the reward model are fitted on the whole replay buffer (by
+    default until a held-out 10% stops improving, continuing from the last fit's weights: see the README
+    for why these defaults depart from the thesis' 100 epochs from scratch); actions are planned once the
+    models have been fitted.
 
     ``AIF("MlpPolicy", env)``, the shorthand ``AIF(env)`` and env ids (``AIF("Pendulum-v1")``) all work.
 
@@ -90,6 +93,8 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
     :param model_weight_decay: Adam's L2 weight decay in the model fits.
     :param reward_next_state: learn the reward as a function of (s_t, a_t, s_{t+1}), the state reached,
         and score it on the imagined next state; False: of (s_t, a_t).
+    :param n_elites: of the ``ensemble_size`` members trained, the ``n_elites`` best on the held-out split
+        predict (PETS/MBPO's elites; needs ``holdout_ratio > 0``); None: all.
     :param buffer_size: replay buffer size.
     :param learning_starts: steps of random actions before the first fit; None: the first episode.
     :param train_freq: how often the models are fitted: ``(1, "episode")`` (thesis), an int of steps or a
@@ -140,6 +145,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         patience: int | None = 5,
         model_weight_decay: float = 0.0,
         reward_next_state: bool = True,
+        n_elites: int | None = None,
         buffer_size: int = 1_000_000,
         learning_starts: int | None = None,
         train_freq: int | tuple[int, str] = (1, "episode"),
@@ -199,6 +205,9 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         self.patience = patience
         self.model_weight_decay = model_weight_decay
         self.reward_next_state = reward_next_state
+        if n_elites is not None and holdout_ratio == 0:
+            raise ValueError("n_elites are chosen on held-out data: set holdout_ratio > 0")
+        self.n_elites = n_elites
         self.reward_fn = reward_fn
         #: Number of model fits so far; actions are random until the first.
         self.n_model_fits = 0
@@ -219,6 +228,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
             keep_elites=self.keep_elites,
             propagation=self.propagation,
             reward_next_state=self.reward_next_state,
+            n_elites=self.n_elites,
             reward_fn=self.reward_fn,
         )
         super()._setup_model()

@@ -51,6 +51,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
     :param keep_elites: share of the candidates replaced by the last iteration's best (iCEM).
     :param propagation: particle propagation, "mixture", "ts" or "mean" (:mod:`aif_core.rollout`).
     :param reward_next_state: the learned reward model scores (s_t, a_t, s_{t+1}) instead of (s_t, a_t).
+    :param n_elites: members that predict, the best by held-out error after each fit; None: all.
     :param reward_fn: known reward ``fn(s, a, s_next)`` in place of the learned reward model, or None.
     """
 
@@ -74,6 +75,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
         keep_elites: float = 0.0,
         propagation: str = "mean",
         reward_next_state: bool = True,
+        n_elites: int | None = None,
         reward_fn: RewardFn | None = None,
     ) -> None:
         super().__init__(observation_space, action_space, squash_output=True)
@@ -86,7 +88,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
         state_dim, action_dim = observation_space.shape[0], action_space.shape[0]
         self._build_models(
             state_dim, action_dim, ensemble_size, self.net_arch, activation_fn, self.reward_net_arch,
-            reward_fn, n_particles, propagation, reward_next_state,
+            reward_fn, n_particles, propagation, reward_next_state, n_elites,
         )  # fmt: skip
         self.planner = SequencePlanner(
             action_dim, horizon, n_candidates, n_iterations, "cem", top_k, momentum=momentum,
@@ -117,6 +119,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
             keep_elites=planner.keep_elites,
             propagation=self.propagation,
             reward_next_state=self.reward_next_state,
+            n_elites=self.ensemble.n_members if self.ensemble.n_members < self.ensemble_size else None,
             reward_fn=self.reward_fn,
         )
         return data

@@ -40,6 +40,7 @@ _POLICY_ARGUMENTS = (
     "terminal_value",
     "gamma",
     "reward_next_state",
+    "n_elites",
     "reward_fn",
 )
 #: ``policy_kwargs`` of the model part, dropped when exporting to a plain SAC.
@@ -144,6 +145,8 @@ class CHI(PlannedActing, SAC):
         (needs ``holdout_ratio > 0``); None: always ``n_epochs``.
     :param model_weight_decay: Adam's L2 weight decay in the model fits.
     :param reward_next_state: learn the reward as a function of (s_t, a_t, s_{t+1}); False: of (s_t, a_t).
+    :param n_elites: of the ``ensemble_size`` members trained, the ``n_elites`` best on the held-out split
+        predict (PETS/MBPO's elites; needs ``holdout_ratio > 0``); None: all.
     :param model_train_freq: how often the models are refitted: ``(1, "episode")`` (default, as the thesis'
         model-based agents), an int of steps, or ``(n, "step" | "episode")``; episodes of all envs count.
     :param reward_fn: a known reward ``fn(s, a, s_next) -> r`` on torch tensors in place of the learned
@@ -212,6 +215,7 @@ class CHI(PlannedActing, SAC):
         patience: int | None = 5,
         model_weight_decay: float = 0.0,
         reward_next_state: bool = True,
+        n_elites: int | None = None,
         model_train_freq: int | tuple[int, str] = (1, "episode"),
         reward_fn: RewardFn | None = None,
         _init_setup_model: bool = True,
@@ -281,6 +285,9 @@ class CHI(PlannedActing, SAC):
         self.patience = patience
         self.model_weight_decay = model_weight_decay
         self.reward_next_state = reward_next_state
+        if n_elites is not None and holdout_ratio == 0:
+            raise ValueError("n_elites are chosen on held-out data: set holdout_ratio > 0")
+        self.n_elites = n_elites
         self.model_train_freq = self._check_model_train_freq(model_train_freq)
         self.reward_fn = reward_fn
         # Step and episode counts at the last model fit, for model_train_freq.
@@ -318,6 +325,7 @@ class CHI(PlannedActing, SAC):
             terminal_value=self.terminal_value,
             gamma=self.gamma,
             reward_next_state=self.reward_next_state,
+            n_elites=self.n_elites,
             reward_fn=self.reward_fn,
         )
         super()._setup_model()

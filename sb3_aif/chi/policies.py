@@ -91,6 +91,7 @@ class CHIPolicy(ModelScoring, SACPolicy):
         final state and discount the imagined rewards by ``gamma`` (objective "reward" only).
     :param gamma: SAC's discount, used with ``terminal_value``.
     :param reward_next_state: the learned reward model scores (s_t, a_t, s_{t+1}) instead of (s_t, a_t).
+    :param n_elites: members that predict, the best by held-out error after each fit; None: all.
     :param reward_fn: known reward ``fn(s, a, s_next)`` in place of the learned reward model, or None.
     """
 
@@ -132,6 +133,7 @@ class CHIPolicy(ModelScoring, SACPolicy):
         terminal_value: bool = False,
         gamma: float = 0.99,
         reward_next_state: bool = True,
+        n_elites: int | None = None,
         reward_fn: RewardFn | None = None,
     ) -> None:
         super().__init__(
@@ -173,7 +175,7 @@ class CHIPolicy(ModelScoring, SACPolicy):
         state_dim, action_dim = observation_space.shape[0], action_space.shape[0]
         self._build_models(
             state_dim, action_dim, ensemble_size, self.model_net_arch, model_activation_fn,
-            self.reward_net_arch, reward_fn, n_particles, propagation, reward_next_state,
+            self.reward_net_arch, reward_fn, n_particles, propagation, reward_next_state, n_elites,
         )  # fmt: skip
         self.planner = SequencePlanner(
             action_dim,
@@ -220,6 +222,7 @@ class CHIPolicy(ModelScoring, SACPolicy):
             terminal_value=self.terminal_value,
             gamma=self.gamma,
             reward_next_state=self.reward_next_state,
+            n_elites=self.ensemble.n_members if self.ensemble.n_members < self.ensemble_size else None,
             reward_fn=self.reward_fn,
         )
         return data

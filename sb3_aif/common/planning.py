@@ -36,15 +36,18 @@ class ModelScoring:
         n_particles: int | None,
         propagation: str = "mixture",
         reward_next_state: bool = False,
+        n_elites: int | None = None,
     ) -> None:
         """Set ``ensemble``, ``reward_model`` (None when ``reward_fn`` is given; a model of the state
-        reached with ``reward_next_state``), ``reward_fn``, ``n_particles`` (None: one per member, or 1
-        for the mixture) and ``propagation`` (``ValueError`` unless they fit the ensemble,
-        :func:`aif_core.rollout.resolve_particles`)."""
-        self.n_particles = resolve_particles(n_particles, propagation, ensemble_size)
+        reached with ``reward_next_state``), ``reward_fn``, ``n_particles`` (None: one per predicting
+        member, or 1 for the mixture) and ``propagation`` (``ValueError`` unless they fit the ensemble,
+        :func:`aif_core.rollout.resolve_particles`); ``n_elites`` members of ``ensemble_size`` predict."""
+        self.ensemble = GaussianEnsemble(
+            state_dim, action_dim, ensemble_size, net_arch, activation_fn, n_elites=n_elites
+        )
+        self.n_particles = resolve_particles(n_particles, propagation, self.ensemble.n_members)
         self.propagation = propagation
         self.reward_fn = reward_fn
-        self.ensemble = GaussianEnsemble(state_dim, action_dim, ensemble_size, net_arch, activation_fn)
         self.reward_model = (
             None
             if reward_fn is not None

@@ -182,3 +182,37 @@ def test_member_fixed_propagation_needs_a_multiple_of_the_ensemble():
         check_propagation("particles", 5, 5)
     with pytest.raises(ValueError, match="n_particles must be >= 1"):
         check_propagation("mixture", 0, 5)
+
+
+def test_elites_are_the_members_with_the_lowest_held_out_error():
+    # Member 0 is broken after a fit; one more epoch cannot mend it, so the refit's elites leave it out.
+    th.manual_seed(0)
+    states, actions, next_states = linear_data(300)
+    model = GaussianEnsemble(3, 2, ensemble_size=4, hidden_sizes=(16,), n_elites=3)
+    fit_ensemble(model, states, actions, next_states, n_epochs=40, batch_size=32, holdout_ratio=0.2)
+    with th.no_grad():
+        model.head.weight[0].mul_(100.0)
+    broken = model.head.weight[0].detach().clone()
+    fit = fit_ensemble(
+        model, states, actions, next_states, n_epochs=1, batch_size=32, holdout_ratio=0.2, cold_start=False
+    )
+    mean, _ = model(states, actions)
+    assert mean.shape[0] == 3 and model.n_members == 3
+    # The broken member (still far from the others) now sits behind the three predicting ones.
+    distance = (model.head.weight - broken).flatten(1).norm(dim=1)
+    assert distance.argmin().item() == 3
+    assert fit.holdout_mse is not None and fit.holdout_mse < 0.1
+    with pytest.raises(ValueError, match="n_elites must be in"):
+        GaussianEnsemble(3, 2, ensemble_size=4, n_elites=5)
+
+
+def test_select_elites_moves_members_to_the_front():
+    model = GaussianEnsemble(2, 1, ensemble_size=3, hidden_sizes=(4,), n_elites=2)
+    before = model.head.bias.detach().clone()
+    model.select_elites(th.tensor([0.3, 0.1, 0.2]))
+    th.testing.assert_close(model.head.bias, before[[1, 2, 0]])
+    scores = score_sequences(
+        model, lambda s, a, n: s[:, 0], Objective("reward"), th.zeros(1, 2), th.zeros(1, 2, 3, 1), 2,
+        propagation="mean",
+    )  # fmt: skip
+    assert scores.score.shape == (1, 2)
