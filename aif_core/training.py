@@ -11,7 +11,7 @@ data, and squared error (= NLL of N(f, 1) up to a constant) for the reward model
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import torch as th
@@ -21,6 +21,10 @@ from aif_core.reward import RewardModel
 
 #: Weight of PETS' log-variance bound penalty; small, so it only keeps the bounds from drifting.
 LOGVAR_BOUND_WEIGHT = 0.01
+
+#: Builds a fit's optimizer from the model's parameters and the learning rate, e.g. SB3's
+#: ``optimizer_class(params, lr=lr, **optimizer_kwargs)``.
+OptimizerFactory = Callable[[Iterator[th.nn.Parameter], float], th.optim.Optimizer]
 
 
 @dataclass
@@ -46,6 +50,24 @@ def split_holdout(n: int, holdout_ratio: float, device: th.device) -> tuple[th.T
     perm = th.randperm(n, device=device)
     n_hold = int(round(n * holdout_ratio)) if n > 1 else 0
     return perm[n_hold:], perm[:n_hold]
+
+
+def _fit_optimizer(
+    model: th.nn.Module, learning_rate: float, weight_decay: float, make_optimizer: OptimizerFactory | None
+) -> th.optim.Optimizer:
+    """Adam with ``weight_decay`` (the thesis' optimiser), or ``make_optimizer(parameters, learning_rate)``.
+
+    A factory configures its own weight decay; a ``weight_decay`` beside it raises ``ValueError`` rather
+    than being dropped.
+    """
+    if make_optimizer is None:
+        return th.optim.Adam(model.parameters(), lr=learning_rate, weight_decay=weight_decay)
+    if weight_decay != 0.0:
+        raise ValueError(
+            f"weight_decay={weight_decay} applies to the default Adam; with make_optimizer, give the "
+            "weight decay to the optimizer it builds"
+        )
+    return make_optimizer(model.parameters(), learning_rate)
 
 
 def _minibatches(index: th.Tensor, batch_size: int) -> Iterator[th.Tensor]:
@@ -111,6 +133,7 @@ def fit_ensemble(
     weight_decay: float = 0.0,
     holdout_ratio: float = 0.0,
     cold_start: bool = True,
+    make_optimizer: OptimizerFactory | None = None,
 ) -> FitResult:
     """Train every member on its own bootstrap of (s_t, a_t) -> s_{t+1} by Gaussian NLL.
 
@@ -124,6 +147,8 @@ def fit_ensemble(
     :param weight_decay: Adam weight decay.
     :param holdout_ratio: share of the data held out to select each member's best epoch; 0 disables it.
     :param cold_start: re-initialise the weights first (thesis §3.4.6).
+    :param make_optimizer: builds the optimizer from the parameters and ``learning_rate`` in place of
+        Adam (a ``weight_decay`` beside it raises ``ValueError``); None: Adam.
     :return: the losses of the fit.
     """
     check_finite("transition data", states, actions, next_states)
@@ -135,7 +160,7 @@ def fit_ensemble(
     n_members = model.ensemble_size
     # One bootstrap of the training rows per member: its own particle of p(theta | D).
     boot = bootstrap_indices(train_idx, n_members)
-    optimizer = th.optim.Adam(model.parameters(), lr=learning_rate, weight_decay=weight_decay)
+    optimizer = _fit_optimizer(model, learning_rate, weight_decay, make_optimizer)
     best_loss = th.full((n_members,), float("inf"), device=states.device)
     best_state = {k: v.detach().clone() for k, v in model.named_parameters()}
     train_loss = float("nan")
@@ -175,6 +200,7 @@ def fit_reward(
     weight_decay: float = 0.0,
     holdout_ratio: float = 0.0,
     cold_start: bool = True,
+    make_optimizer: OptimizerFactory | None = None,
 ) -> FitResult:
     """Train the reward model on aligned (s_t, a_t) -> r_t by squared error (NLL of N(f, 1)).
 
@@ -187,7 +213,7 @@ def fit_reward(
         model.reset_parameters()
     train_idx, hold_idx = split_holdout(states.shape[0], holdout_ratio, states.device)
     model.fit_normalizers(states[train_idx], actions[train_idx], rewards[train_idx])
-    optimizer = th.optim.Adam(model.parameters(), lr=learning_rate, weight_decay=weight_decay)
+    optimizer = _fit_optimizer(model, learning_rate, weight_decay, make_optimizer)
     best_loss, best_state = float("inf"), None
     train_loss = float("nan")
     for _ in range(n_epochs):

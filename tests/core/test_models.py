@@ -14,7 +14,7 @@ from aif_core import (
     information_gain,
     score_sequences,
 )
-from aif_core.training import gaussian_nll
+from aif_core.training import gaussian_nll, reward_loss
 
 
 def linear_data(n: int = 600, seed: int = 0):
@@ -98,6 +98,34 @@ def test_fit_reward_on_aligned_pairs():
     fit = fit_reward(model, states, actions, rewards, n_epochs=80, batch_size=64)
     assert fit.train_loss < 0.01
     assert (model(states, actions) - rewards).abs().mean() < 0.1
+
+
+def test_fits_build_their_optimizer_with_the_given_factory():
+    th.manual_seed(0)
+    states, actions, _ = linear_data(40)
+    rewards = states[:, 0] - actions[:, 1]
+    model = RewardModel(3, 2, hidden_sizes=(8,))
+    # Hand computation: one full-batch gradient step of plain SGD from the same weights and normalisers.
+    expected = RewardModel(3, 2, hidden_sizes=(8,))
+    expected.load_state_dict(model.state_dict())
+    expected.fit_normalizers(states, actions, rewards)
+    reward_loss(expected, states, actions, rewards).backward()
+    with th.no_grad():
+        for param in expected.parameters():
+            param -= 0.1 * param.grad
+    built: list[float] = []
+
+    def sgd(params, lr):
+        built.append(lr)
+        return th.optim.SGD(params, lr=lr)
+
+    fit = dict(n_epochs=1, batch_size=40, learning_rate=0.1, cold_start=False, make_optimizer=sgd)
+    fit_reward(model, states, actions, rewards, **fit)
+    assert built == [0.1]
+    for key, value in expected.state_dict().items():
+        th.testing.assert_close(model.state_dict()[key], value)
+    with pytest.raises(ValueError, match="give the weight decay to the optimizer it builds"):
+        fit_ensemble(GaussianEnsemble(3, 2, 2, (8,)), states, actions, states, weight_decay=1e-4, **fit)
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf")])
