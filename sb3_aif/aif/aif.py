@@ -15,7 +15,11 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from aif_core import Objective, RewardFn
 from sb3_aif.aif.policies import AIFPolicy, MlpPolicy
 from sb3_aif.common.acting import PlannedActing
-from sb3_aif.common.construction import check_policy_kwargs, resolve_policy_and_env
+from sb3_aif.common.construction import (
+    check_policy_kwargs,
+    check_replay_buffer_class,
+    resolve_policy_and_env,
+)
 
 SelfAIF = TypeVar("SelfAIF", bound="AIF")
 
@@ -45,7 +49,8 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
     ``AIF("MlpPolicy", env)``, the shorthand ``AIF(env)`` and env ids (``AIF("Pendulum-v1")``) all work.
 
     :param policy: "MlpPolicy" or a policy class; an env or env id here is the shorthand ``AIF(env)``.
-    :param env: the environment (Box actions with finite bounds, flat Box observations), or its id.
+    :param env: the environment (Box actions of any shape with finite bounds, flat Box observations), or its
+        id.
     :param objective: "feef" (eq. 3.18, default), "efe" (eq. 3.13), "reward", "variance", "info"
         (reward-free exploration) or "random" (ch. 3.5 baselines); see :class:`aif_core.Objective`.
     :param info_weight: weight of the information gain (or, for "variance", of the output variance).
@@ -77,10 +82,18 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
     :param reward_fn: a known reward ``fn(s, a, s_next) -> r`` on torch tensors in place of the learned
         reward model (SPEC §1), or None.
     :param action_noise: optional SB3 action noise added to planned actions while learning.
+    :param replay_buffer_class: SB3's replay buffer class: None (``ReplayBuffer``) or a ``ReplayBuffer``
+        subclass that keeps its arrays; others raise ``ValueError`` (the model fits read every stored
+        transition, :func:`sb3_aif.common.model_learning.replay_transitions`).
+    :param replay_buffer_kwargs: its keyword arguments.
+    :param optimize_memory_usage: SB3's memory-efficient buffer (with
+        ``replay_buffer_kwargs=dict(handle_timeout_termination=False)``, as SB3 requires); its episode-end
+        rows, whose next state is not stored, are left out of the model fits.
     :param stats_window_size: episodes averaged in the rollout logs.
     :param tensorboard_log: tensorboard log folder, or None.
-    :param policy_kwargs: policy arguments: ``net_arch`` (ensemble hidden sizes, default [200, 200, 200]),
-        ``reward_net_arch`` (default [200, 200]), ``activation_fn``.
+    :param policy_kwargs: policy arguments: ``net_arch`` (ensemble hidden sizes, a list, default
+        [200, 200, 200]), ``reward_net_arch`` (default [200, 200]), ``activation_fn``, ``optimizer_class``
+        and ``optimizer_kwargs`` (of the model fits; default Adam).
     :param verbose: 0 silent, 1 info, 2 debug.
     :param seed: seed of Python, NumPy and torch (planning draws from torch's generator).
     :param device: torch device, "auto" picks CUDA where available.
@@ -117,6 +130,9 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         train_freq: int | tuple[int, str] = (1, "episode"),
         reward_fn: RewardFn | None = None,
         action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -129,6 +145,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
             type(self).__name__, self.policy_aliases, policy, env, verbose, _init_setup_model
         )
         check_policy_kwargs(type(self).__name__, policy_kwargs, _POLICY_ARGUMENTS)
+        check_replay_buffer_class(type(self).__name__, replay_buffer_class)
         self.objective_config = Objective(
             objective, info_weight, extrinsic_weight, preferred_reward, preferred_reward_std, ig_estimator
         )
@@ -142,7 +159,9 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
             train_freq=train_freq,
             gradient_steps=1,
             action_noise=action_noise,
-            replay_buffer_class=ReplayBuffer,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
             policy_kwargs=dict(policy_kwargs or {}),  # a copy: _setup_model adds the planner arguments
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,

@@ -12,6 +12,7 @@ from typing import Any
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
@@ -22,7 +23,7 @@ from aif_core import (
     shift_plan,
 )
 from aif_core.rollout import SequenceScores
-from sb3_aif.common.planning import ModelScoring
+from sb3_aif.common.planning import ModelScoring, hidden_sizes
 
 
 class AIFPolicy(ModelScoring, BasePolicy):
@@ -34,11 +35,15 @@ class AIFPolicy(ModelScoring, BasePolicy):
     function of the observation and the weights alone.
 
     :param observation_space: 1-D Box of states.
-    :param action_space: bounded Box; the planner works in SB3's scaled space [-1, 1]^A.
+    :param action_space: bounded Box of any shape; the planner works in SB3's scaled space [-1, 1]^A of
+        its A flattened (row-major) dimensions, and ``predict`` reshapes the action to the space's shape.
     :param lr_schedule: SB3's learning-rate schedule (the models are fitted by ``aif_core.training``).
-    :param net_arch: hidden sizes of every ensemble member (thesis: 400; default three of 200).
+    :param net_arch: hidden sizes of every ensemble member, a list (thesis: 400; default three of 200).
+        AIF has one ensemble and no actor or critic: SB3's ``dict(pi=..., qf=...)`` raises ``ValueError``.
     :param reward_net_arch: hidden sizes of the reward model (thesis: two of 400).
     :param activation_fn: ensemble activation (thesis: swish/SiLU); the reward model uses ReLU.
+    :param optimizer_class: optimizer of the model fits (thesis: Adam), built afresh for each fit.
+    :param optimizer_kwargs: its keyword arguments, excluding the learning rate (SB3's meaning).
     :param ensemble_size: members E of the ensemble (particles of q(theta)).
     :param objective: the scoring :class:`aif_core.Objective`.
     :param horizon: planning horizon H.
@@ -58,6 +63,8 @@ class AIFPolicy(ModelScoring, BasePolicy):
         net_arch: list[int] | None = None,
         reward_net_arch: list[int] | None = None,
         activation_fn: type[nn.Module] = nn.SiLU,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
         ensemble_size: int = 5,
         objective: Objective | None = None,
         horizon: int = 30,
@@ -68,17 +75,27 @@ class AIFPolicy(ModelScoring, BasePolicy):
         momentum: float = 0.0,
         reward_fn: RewardFn | None = None,
     ) -> None:
-        super().__init__(observation_space, action_space, squash_output=True)
-        self.net_arch = [200, 200, 200] if net_arch is None else list(net_arch)
-        self.reward_net_arch = [200, 200] if reward_net_arch is None else list(reward_net_arch)
+        super().__init__(
+            observation_space,
+            action_space,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            squash_output=True,
+        )
+        self.net_arch = hidden_sizes(
+            net_arch,
+            [200, 200, 200],
+            "AIF's net_arch is the hidden sizes of every ensemble member (AIF has no actor or critic to give "
+            "pi/qf sizes; the reward model's are reward_net_arch)",
+        )
         self.activation_fn = activation_fn
         self.ensemble_size = ensemble_size
         self.objective = Objective() if objective is None else objective
         self.momentum = momentum
-        state_dim, action_dim = observation_space.shape[0], action_space.shape[0]
+        state_dim, action_dim = observation_space.shape[0], get_action_dim(action_space)
         self._build_models(
-            state_dim, action_dim, ensemble_size, self.net_arch, activation_fn, self.reward_net_arch,
-            reward_fn, n_particles,
+            state_dim, action_dim, ensemble_size, self.net_arch, activation_fn, reward_net_arch,
+            reward_fn, n_particles, self.optimizer_class, self.optimizer_kwargs,
         )  # fmt: skip
         self.planner = SequencePlanner(
             action_dim, horizon, n_candidates, n_iterations, "cem", top_k, momentum=momentum
@@ -96,6 +113,8 @@ class AIFPolicy(ModelScoring, BasePolicy):
             net_arch=self.net_arch,
             reward_net_arch=self.reward_net_arch,
             activation_fn=self.activation_fn,
+            optimizer_class=self.optimizer_class,
+            optimizer_kwargs=self.optimizer_kwargs,
             ensemble_size=self.ensemble_size,
             objective=self.objective,
             horizon=planner.horizon,

@@ -17,7 +17,11 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from aif_core import Objective, RewardFn
 from sb3_aif.chi.policies import CHIPolicy, MlpPolicy
 from sb3_aif.common.acting import PlannedActing
-from sb3_aif.common.construction import check_policy_kwargs, resolve_policy_and_env
+from sb3_aif.common.construction import (
+    check_policy_kwargs,
+    check_replay_buffer_class,
+    resolve_policy_and_env,
+)
 
 SelfCHI = TypeVar("SelfCHI", bound="CHI")
 
@@ -37,7 +41,14 @@ _POLICY_ARGUMENTS = (
     "reward_fn",
 )
 #: ``policy_kwargs`` of the model part, dropped when exporting to a plain SAC.
-_MODEL_POLICY_KWARGS = (*_POLICY_ARGUMENTS, "model_net_arch", "reward_net_arch", "model_activation_fn")
+_MODEL_POLICY_KWARGS = (
+    *_POLICY_ARGUMENTS,
+    "model_net_arch",
+    "reward_net_arch",
+    "model_activation_fn",
+    "model_optimizer_class",
+    "model_optimizer_kwargs",
+)
 
 
 class CHI(PlannedActing, SAC):
@@ -62,7 +73,8 @@ class CHI(PlannedActing, SAC):
     ``CHI("MlpPolicy", env)``, the shorthand ``CHI(env)`` and env ids work.
 
     :param policy: "MlpPolicy" or a :class:`CHIPolicy` subclass; an env or env id here is the shorthand.
-    :param env: the environment (Box actions with finite bounds, flat Box observations), or its id.
+    :param env: the environment (Box actions of any shape with finite bounds, flat Box observations), or its
+        id.
     :param learning_rate: SAC's learning rate, or a schedule.
     :param buffer_size: replay buffer size.
     :param learning_starts: steps of uniformly random actions before SAC (and the models) learn.
@@ -73,7 +85,8 @@ class CHI(PlannedActing, SAC):
     :param gradient_steps: SAC's gradient steps per update (-1: as many as steps collected). With 0, SAC's
         ``train`` is never called, so neither are the model fits.
     :param action_noise: optional SB3 action noise added to the executed (planned) actions.
-    :param replay_buffer_class: SAC's replay buffer class (None: chosen by SB3).
+    :param replay_buffer_class: SAC's replay buffer class (None: chosen by SB3); as for AIF, a
+        ``ReplayBuffer`` subclass that keeps its arrays, since the model fits read them.
     :param replay_buffer_kwargs: its keyword arguments.
     :param optimize_memory_usage: SB3's memory-efficient buffer; its episode-end rows, whose next state is
         not stored, are left out of the model fits.
@@ -88,7 +101,8 @@ class CHI(PlannedActing, SAC):
     :param tensorboard_log: tensorboard log folder, or None.
     :param policy_kwargs: SAC's policy arguments (``net_arch``, ``activation_fn``, ``log_std_init``, ...) and
         the model's: ``model_net_arch`` (ensemble hidden sizes, default [200, 200, 200]),
-        ``reward_net_arch`` (default [200, 200]), ``model_activation_fn`` (default SiLU).
+        ``reward_net_arch`` (default [200, 200]), ``model_activation_fn`` (default SiLU),
+        ``model_optimizer_class`` (default Adam) and ``model_optimizer_kwargs``.
     :param verbose: 0 silent, 1 info, 2 debug.
     :param seed: seed of Python, NumPy and torch (planning draws from torch's generator).
     :param device: torch device, "auto" picks CUDA where available.
@@ -187,6 +201,7 @@ class CHI(PlannedActing, SAC):
             type(self).__name__, self.policy_aliases, policy, env, verbose, _init_setup_model
         )
         check_policy_kwargs(type(self).__name__, policy_kwargs, _POLICY_ARGUMENTS)
+        check_replay_buffer_class(type(self).__name__, replay_buffer_class)
         self.objective_config = Objective(
             objective, info_weight, extrinsic_weight, preferred_reward, preferred_reward_std, ig_estimator
         )
@@ -275,8 +290,13 @@ class CHI(PlannedActing, SAC):
 
     @property
     def n_model_fits(self) -> int:
-        """Model fits so far (kept with the policy's weights); actions are random until the first."""
+        """Model fits so far (kept by the policy); actions are random until the first."""
         return int(self.policy.n_model_fits)
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        # The fit count is saved as a torch variable (like SAC's log_ent_coef), not among the weights.
+        state_dicts, variables = super()._get_torch_save_params()
+        return state_dicts, [*variables, "policy.n_model_fits"]
 
     def _setup_learn(
         self,

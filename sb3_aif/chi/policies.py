@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.sac.policies import SACPolicy
@@ -22,7 +23,7 @@ from torch import nn
 
 from aif_core import Objective, PlanResult, RewardFn, SequencePlanner
 from aif_core.priors import amortised_prior
-from sb3_aif.common.planning import ModelScoring
+from sb3_aif.common.planning import ModelScoring, hidden_sizes
 
 
 class CHIPolicy(ModelScoring, SACPolicy):
@@ -53,7 +54,8 @@ class CHIPolicy(ModelScoring, SACPolicy):
       of a threshold on the standard deviation.
 
     :param observation_space: 1-D Box of states.
-    :param action_space: bounded Box; actor, model and planner work in SB3's scaled space [-1, 1]^A.
+    :param action_space: bounded Box of any shape; actor, model and planner work in SB3's scaled space
+        [-1, 1]^A of its A flattened (row-major) dimensions, and ``predict`` reshapes the action.
     :param lr_schedule: SAC's learning-rate schedule (the models are fitted by ``aif_core.training``).
     :param net_arch: SAC's actor and critic hidden sizes (SB3's meaning; default [256, 256]).
     :param activation_fn: SAC's activation.
@@ -71,6 +73,9 @@ class CHIPolicy(ModelScoring, SACPolicy):
     :param model_net_arch: hidden sizes of every ensemble member (thesis: 400; default three of 200).
     :param reward_net_arch: hidden sizes of the reward model (thesis: two of 400; default two of 200).
     :param model_activation_fn: ensemble activation (thesis: swish/SiLU); the reward model uses ReLU.
+    :param model_optimizer_class: optimizer of the model fits (thesis: Adam), built afresh for each fit;
+        ``optimizer_class`` is SAC's.
+    :param model_optimizer_kwargs: its keyword arguments, excluding the learning rate (SB3's meaning).
     :param ensemble_size: members E of the ensemble (particles of p(lambda | D), §6.2.3).
     :param objective: the score of a sequence, an :class:`aif_core.Objective`; default ``"reward"``, the
         expected return R_k, so that the mirror-descent weights are exp(R_k / beta) (eq. 6.22-6.23 with
@@ -108,6 +113,8 @@ class CHIPolicy(ModelScoring, SACPolicy):
         model_net_arch: list[int] | None = None,
         reward_net_arch: list[int] | None = None,
         model_activation_fn: type[nn.Module] = nn.SiLU,
+        model_optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        model_optimizer_kwargs: dict[str, Any] | None = None,
         ensemble_size: int = 5,
         objective: Objective | None = None,
         horizon: int = 30,
@@ -142,18 +149,22 @@ class CHIPolicy(ModelScoring, SACPolicy):
         for name, tol in (("kl_tol", kl_tol), ("std_tol", std_tol)):
             if tol is not None and not tol > 0:
                 raise ValueError(f"{name} must be > 0 or None, got {tol}")
-        self.model_net_arch = [200, 200, 200] if model_net_arch is None else list(model_net_arch)
-        self.reward_net_arch = [200, 200] if reward_net_arch is None else list(reward_net_arch)
+        self.model_net_arch = hidden_sizes(
+            model_net_arch,
+            [200, 200, 200],
+            "model_net_arch is the hidden sizes of every ensemble member (SAC's actor and critics take "
+            "net_arch, the reward model reward_net_arch)",
+        )
         self.model_activation_fn = model_activation_fn
         self.ensemble_size = ensemble_size
         self.objective = Objective("reward") if objective is None else objective
         if not self.objective.plans:
             raise ValueError("CHI plans every action: the 'random' objective is not available")
         self.std_tol = std_tol
-        state_dim, action_dim = observation_space.shape[0], action_space.shape[0]
+        state_dim, action_dim = observation_space.shape[0], get_action_dim(action_space)
         self._build_models(
             state_dim, action_dim, ensemble_size, self.model_net_arch, model_activation_fn,
-            self.reward_net_arch, reward_fn, n_particles,
+            reward_net_arch, reward_fn, n_particles, model_optimizer_class, model_optimizer_kwargs,
         )  # fmt: skip
         self.planner = SequencePlanner(
             action_dim,
@@ -166,8 +177,10 @@ class CHIPolicy(ModelScoring, SACPolicy):
             momentum=momentum,
             kl_tol=kl_tol,
         )
-        # A buffer, so that it is saved with the weights: predict plans only once the models were fitted.
-        self.register_buffer("n_model_fits", th.zeros((), dtype=th.long))
+        #: Model fits so far: predict plans only once the models were fitted. Not a buffer: SB3 treats every
+        #: state-dict tensor as a float weight (its tests perturb them with rand_like), so the count is saved
+        #: beside the weights, by :meth:`save` here and as a torch variable by ``CHI.save``.
+        self.n_model_fits = th.zeros((), dtype=th.long)
         #: Plan with the model (True) or act with SAC's actor alone (False).
         self.use_planner = True
         #: Statistics of the last plan, for logging: iterations, amortised_std, kl_init_final, time_ms, ...
@@ -181,6 +194,8 @@ class CHIPolicy(ModelScoring, SACPolicy):
             model_net_arch=self.model_net_arch,
             reward_net_arch=self.reward_net_arch,
             model_activation_fn=self.model_activation_fn,
+            model_optimizer_class=self.model_optimizer_class,
+            model_optimizer_kwargs=self.model_optimizer_kwargs,
             ensemble_size=self.ensemble_size,
             objective=self.objective,
             horizon=planner.horizon,
@@ -195,6 +210,19 @@ class CHIPolicy(ModelScoring, SACPolicy):
             reward_fn=self.reward_fn,
         )
         return data
+
+    def save(self, path: str) -> None:
+        """Save the weights and constructor arguments, as SB3 does, and the model-fit count beside them."""
+        saved = {"state_dict": self.state_dict(), "data": self._get_constructor_parameters()}
+        th.save({**saved, "n_model_fits": int(self.n_model_fits)}, path)
+
+    @classmethod
+    def load(cls, path: str, device: th.device | str = "auto") -> CHIPolicy:
+        """Load a policy saved by :meth:`save` (SB3's loader, then the model-fit count)."""
+        policy = super().load(path, device)
+        # weights_only=False as in SB3's loader: the saved constructor arguments hold gymnasium spaces.
+        policy.n_model_fits.fill_(th.load(path, weights_only=False).get("n_model_fits", 0))
+        return policy
 
     @property
     def plans(self) -> bool:

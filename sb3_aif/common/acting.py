@@ -58,7 +58,7 @@ class PlannedActing:
 
     def _fit_world_models(self, batch_size: int, learning_rate: float) -> None:
         """Fit ``policy.ensemble`` and ``policy.reward_model`` on the whole replay buffer (``n_epochs``,
-        ``holdout_ratio`` and ``cold_start`` from the algorithm)."""
+        ``holdout_ratio`` and ``cold_start`` from the algorithm, the optimizer from the policy)."""
         transitions = replay_transitions(self.replay_buffer, self.device, self._vec_normalize_env)
         fit_models(
             self.policy.ensemble,
@@ -70,4 +70,5 @@ class PlannedActing:
             learning_rate,
             self.holdout_ratio,
             self.cold_start,
+            self.policy.make_model_optimizer,
         )

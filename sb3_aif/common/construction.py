@@ -1,4 +1,5 @@
-"""Constructor steps AIF and CHI share: the ``(env)`` shorthand, early space checks, reserved kwargs."""
+"""Constructor steps AIF and CHI share: the ``(env)`` shorthand, early space and buffer checks, reserved
+kwargs."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ from collections.abc import Iterable
 from typing import Any
 
 from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 
 from sb3_aif.common.spaces import check_spaces
 
@@ -37,3 +39,26 @@ def check_policy_kwargs(
     clash = sorted(set(policy_kwargs or {}) & set(reserved))
     if clash:
         raise ValueError(f"pass {clash} as {algorithm} arguments, not in policy_kwargs")
+
+
+def check_replay_buffer_class(algorithm: str, replay_buffer_class: Any) -> None:
+    """Refuse a buffer class whose data the model fits cannot read (None: SB3 picks one).
+
+    The fits read every stored one-step (s_t, a_t, s_{t+1}, r_t) from the flat arrays of SB3's
+    ``ReplayBuffer`` (:func:`sb3_aif.common.model_learning.replay_transitions`): it and its subclasses
+    that keep them (``NStepReplayBuffer``, whose n-step returns are computed only when sampling) qualify;
+    ``DictReplayBuffer`` and ``HerReplayBuffer`` store Dict observations, other buffers other data.
+    """
+    if replay_buffer_class is None:
+        return
+    if (
+        not isinstance(replay_buffer_class, type)
+        or not issubclass(replay_buffer_class, ReplayBuffer)
+        or issubclass(replay_buffer_class, DictReplayBuffer)
+    ):
+        raise ValueError(
+            f"{algorithm} fits its models on the flat one-step transitions of SB3's ReplayBuffer: "
+            f"replay_buffer_class must be ReplayBuffer or a subclass that keeps its arrays, got "
+            f"{replay_buffer_class!r} (DictReplayBuffer and HerReplayBuffer hold Dict observations, which "
+            f"{algorithm} does not model)"
+        )

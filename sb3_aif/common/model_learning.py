@@ -11,6 +11,7 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import VecNormalize
 
 from aif_core import GaussianEnsemble, RewardModel, check_finite, fit_ensemble, fit_reward
+from aif_core.training import OptimizerFactory
 
 
 def check_step(new_obs: np.ndarray, reward: np.ndarray, n_envs: int, step: int) -> None:
@@ -64,6 +65,7 @@ def fit_models(
     learning_rate: float,
     holdout_ratio: float,
     cold_start: bool,
+    make_optimizer: OptimizerFactory | None = None,
 ) -> None:
     """Fit the ensemble (and the reward model, unless a known reward replaces it) and log the losses.
 
@@ -73,15 +75,17 @@ def fit_models(
     :param logger: SB3 logger receiving ``train/model_nll``, ``train/reward_loss`` and friends.
     :param n_epochs: epochs per fit.
     :param batch_size: minibatch size.
-    :param learning_rate: Adam step size.
+    :param learning_rate: the optimizer's step size.
     :param holdout_ratio: held-out share for best-epoch selection (0: none).
     :param cold_start: re-initialise before fitting.
+    :param make_optimizer: builds each fit's optimizer from the parameters and the learning rate (the
+        policy's ``optimizer_class`` and ``optimizer_kwargs``); None: Adam.
     """
     start = time.perf_counter()
     states, actions, next_states, rewards = transitions
     check_finite("replay buffer", states, actions, next_states, rewards)
     fit = dict(n_epochs=n_epochs, batch_size=batch_size, learning_rate=learning_rate)
-    fit.update(holdout_ratio=holdout_ratio, cold_start=cold_start)
+    fit.update(holdout_ratio=holdout_ratio, cold_start=cold_start, make_optimizer=make_optimizer)
     dynamics = fit_ensemble(ensemble, states, actions, next_states, **fit)
     logger.record("train/model_nll", dynamics.train_loss)
     if dynamics.holdout_loss is not None:

@@ -19,8 +19,6 @@ def check_spaces(observation_space: spaces.Space, action_space: spaces.Space, al
             f"{algorithm} needs a bounded action space (finite low and high) to scale actions into [-1, 1], "
             f"got {action_space}; wrap the env with gymnasium.wrappers.ClipAction or RescaleAction"
         )
-    if len(action_space.shape) != 1:
-        raise ValueError(f"{algorithm} needs a 1-D action Box, got shape {action_space.shape}")
     if isinstance(observation_space, spaces.Dict):
         raise ValueError(
             f"{algorithm} models state vectors, got a Dict observation space {observation_space}; "
