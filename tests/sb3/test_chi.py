@@ -39,15 +39,6 @@ SMALL = dict(
 )
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny networks run fastest, and steadiest on a shared machine, on one thread."""
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
-
-
 def pendulum(**kwargs) -> gym.Env:
     """Pendulum with short episodes, so that episode-based frequencies come round quickly."""
     return gym.make("Pendulum-v1", max_episode_steps=40, **kwargs)

@@ -21,14 +21,6 @@ from sb3_aif.common.model_learning import replay_transitions
 SPEED = 0.05
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
-
-
 @pytest.mark.parametrize("mu", [-2.0, 0.0, 1.5, 6.0])
 @pytest.mark.parametrize("sigma", [1e-6, 0.05, 0.5, 1.0, 3.0, math.exp(2.0)])
 def test_squashed_moments_match_monte_carlo(mu, sigma):

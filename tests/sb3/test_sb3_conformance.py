@@ -49,14 +49,6 @@ ALGORITHMS = list(CONFIGS)
 FIRST_FIT = {AIF: EPISODE, CHI: EPISODE + 1}
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
-
-
 def make(model_class, env: gym.Env | None = None, policy_kwargs: dict | None = None, **kwargs):
     config = {**CONFIGS[model_class], **kwargs}
     config["policy_kwargs"] = {**config["policy_kwargs"], **(policy_kwargs or {})}
