@@ -160,12 +160,17 @@ def test_buffers_the_model_fits_cannot_read_are_refused(model_class, buffer_clas
         make(model_class, replay_buffer_class=buffer_class)
 
 
-def test_replay_buffer_class_is_used():
-    class MyBuffer(ReplayBuffer):
-        pass
+class OwnBuffer(ReplayBuffer):
+    """A user's ReplayBuffer subclass that keeps its arrays."""
 
-    for model_class in ALGORITHMS:
-        assert type(make(model_class, replay_buffer_class=MyBuffer).replay_buffer) is MyBuffer
+
+@pytest.mark.parametrize("model_class", ALGORITHMS)
+def test_replay_buffer_class_and_kwargs_are_used(model_class):
+    kwargs = dict(handle_timeout_termination=False)
+    model = make(model_class, replay_buffer_class=OwnBuffer, replay_buffer_kwargs=kwargs, seed=0)
+    assert type(model.replay_buffer) is OwnBuffer and not model.replay_buffer.handle_timeout_termination
+    model.learn(FIRST_FIT[model_class])
+    assert model.logger.name_to_value["train/n_transitions"] == model.num_timesteps
 
 
 class RecordingAdamW(th.optim.AdamW):
