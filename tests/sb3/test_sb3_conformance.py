@@ -97,25 +97,39 @@ def test_multidimensional_action_box_learns_and_predicts_its_shape(model_class):
         assert (batch >= env.action_space.low).all() and (batch <= env.action_space.high).all()
 
 
+def unscaled(env: gym.Env, scaled: np.ndarray) -> np.ndarray:
+    """A flat action in [-1, 1]^4 as the env's (2, 2) action: row-major, each entry in its own bounds."""
+    low, high = env.action_space.low, env.action_space.high
+    return low + (scaled.reshape(2, 2) + 1) * (high - low) / 2
+
+
 @pytest.mark.parametrize("model_class", ALGORITHMS)
-def test_planned_matrix_action_keeps_the_row_major_layout(model_class):
-    """With a known reward peaked at a target, the plan's first action, reshaped by ``predict``, is the
-    target in the Box's own layout and bounds (a transposed or unscaled action would be far off)."""
-    target = th.tensor([0.8, -0.8, 0.3, -0.3])  # scaled, row-major
+def test_predict_returns_the_first_planned_action_in_the_box_layout(model_class):
+    env = MatrixActionEnv()
+    model = make(model_class, env, seed=0)
+    model.learn(FIRST_FIT[model_class])
+    obs = env.observation_space.sample()
+    if model_class is CHI:
+        assert model.policy.plans
+    planned = model.policy.plan(th.as_tensor(obs)[None], deterministic=True)[0].numpy()
+    action, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(action, unscaled(env, planned), rtol=1e-5, atol=1e-6)
+
+
+def test_aif_plans_a_matrix_action_in_the_layout_of_the_reward_function():
+    """With a known reward peaked at a flat target, the executed action is the target in the Box's own
+    layout and bounds (a transposed or unscaled action would be far off). AIF's CEM starts from N(0, 1); CHI
+    starts from SAC's actor, whose spread decides how far its plan can move, so it is checked above only."""
+    target = th.tensor([0.8, -0.8, 0.3, -0.3])
 
     def reward_fn(states, actions, next_states):
         return -(actions - target).square().sum(-1)
 
     env = MatrixActionEnv()
-    planner = dict(n_candidates=200, n_iterations=6, horizon=1)
-    if model_class is CHI:
-        planner.update(beta=0.005)
-    model = make(model_class, env, objective="reward", reward_fn=reward_fn, seed=0, **planner)
-    model.learn(FIRST_FIT[model_class])  # CHI plans once its models have been fitted
+    planner = dict(n_candidates=200, top_k=20, n_iterations=6, horizon=1)
+    model = make(AIF, env, objective="reward", reward_fn=reward_fn, seed=0, **planner)
     action, _ = model.predict(env.observation_space.sample(), deterministic=True)
-    low, high = env.action_space.low, env.action_space.high
-    expected = low + (target.numpy().reshape(2, 2) + 1) * (high - low) / 2
-    np.testing.assert_allclose(action, expected, atol=0.25)
+    np.testing.assert_allclose(action, unscaled(env, target.numpy()), atol=0.05)
 
 
 @pytest.mark.parametrize("model_class", ALGORITHMS)
