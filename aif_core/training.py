@@ -15,7 +15,7 @@ data, and squared error (= NLL of N(f, 1) up to a constant) for the reward model
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import torch as th
@@ -25,6 +25,10 @@ from aif_core.reward import RewardModel
 
 #: Weight of PETS' log-variance bound penalty; small, so it only keeps the bounds from drifting.
 LOGVAR_BOUND_WEIGHT = 0.01
+
+#: Builds a fit's optimizer from the model's parameters and the learning rate, e.g. SB3's
+#: ``optimizer_class(params, lr=lr, **optimizer_kwargs)``.
+OptimizerFactory = Callable[[Iterator[th.nn.Parameter], float], th.optim.Optimizer]
 
 
 @dataclass
@@ -88,6 +92,24 @@ def split_holdout(n: int, holdout_ratio: float, device: th.device) -> tuple[th.T
     perm = th.randperm(n, device=device)
     n_hold = int(round(n * holdout_ratio)) if n > 1 else 0
     return perm[n_hold:], perm[:n_hold]
+
+
+def _fit_optimizer(
+    model: th.nn.Module, learning_rate: float, weight_decay: float, make_optimizer: OptimizerFactory | None
+) -> th.optim.Optimizer:
+    """Adam with ``weight_decay`` (the thesis' optimiser), or ``make_optimizer(parameters, learning_rate)``.
+
+    A factory configures its own weight decay; a ``weight_decay`` beside it raises ``ValueError`` rather
+    than being dropped.
+    """
+    if make_optimizer is None:
+        return th.optim.Adam(model.parameters(), lr=learning_rate, weight_decay=weight_decay)
+    if weight_decay != 0.0:
+        raise ValueError(
+            f"weight_decay={weight_decay} applies to the default Adam; with make_optimizer, give the "
+            "weight decay to the optimizer it builds"
+        )
+    return make_optimizer(model.parameters(), learning_rate)
 
 
 def _minibatches(index: th.Tensor, batch_size: int) -> Iterator[th.Tensor]:
@@ -162,6 +184,7 @@ def fit_ensemble(
     cold_start: bool = True,
     patience: int | None = None,
     min_improvement: float = 0.01,
+    make_optimizer: OptimizerFactory | None = None,
 ) -> FitResult:
     """Train every member on its own bootstrap of (s_t, a_t) -> s_{t+1} by Gaussian NLL.
 
@@ -178,6 +201,8 @@ def fit_ensemble(
     :param patience: with a holdout, stop after this many epochs without progress (see :class:`_Patience`);
         None runs ``n_epochs``.
     :param min_improvement: relative improvement of a member's held-out error that counts as progress.
+    :param make_optimizer: builds the optimizer from the parameters and ``learning_rate`` in place of
+        Adam (a ``weight_decay`` beside it raises ``ValueError``); None: Adam.
     :return: the losses of the fit.
     """
     check_finite("transition data", states, actions, next_states)
@@ -191,7 +216,7 @@ def fit_ensemble(
     n_members = model.ensemble_size
     # One bootstrap of the training rows per member: its own particle of p(theta | D).
     boot = bootstrap_indices(train_idx, n_members)
-    optimizer = th.optim.Adam(model.parameters(), lr=learning_rate, weight_decay=weight_decay)
+    optimizer = _fit_optimizer(model, learning_rate, weight_decay, make_optimizer)
     stopper = _Patience(n_members, patience, min_improvement, states.device)
     best_nll = th.full((n_members,), float("inf"), device=states.device)
     best_state = {k: v.detach().clone() for k, v in model.named_parameters()}
@@ -244,6 +269,7 @@ def fit_reward(
     patience: int | None = None,
     min_improvement: float = 0.01,
     next_states: th.Tensor | None = None,
+    make_optimizer: OptimizerFactory | None = None,
 ) -> FitResult:
     """Train the reward model on aligned rows (s_t, a_t[, s_{t+1}]) -> r_t by squared error (NLL of N(f, 1)).
 
@@ -269,7 +295,7 @@ def fit_reward(
         reached = None if nxt is None else nxt[rows]
         return reward_loss(model, states[rows], actions[rows], rewards[rows], reached)
 
-    optimizer = th.optim.Adam(model.parameters(), lr=learning_rate, weight_decay=weight_decay)
+    optimizer = _fit_optimizer(model, learning_rate, weight_decay, make_optimizer)
     stopper = _Patience(1, patience, min_improvement, states.device)
     best_state = None
     train_loss, epochs, steps = float("nan"), 0, 0

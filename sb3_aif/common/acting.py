@@ -58,7 +58,8 @@ class PlannedActing:
 
     def _fit_world_models(self, batch_size: int, learning_rate: float) -> None:
         """Fit ``policy.ensemble`` and ``policy.reward_model`` on the whole replay buffer (``n_epochs``,
-        ``holdout_ratio``, ``cold_start``, ``patience`` and ``model_weight_decay`` from the algorithm)."""
+        ``holdout_ratio``, ``cold_start`` and ``patience`` from the algorithm, the optimizer from the
+        policy)."""
         transitions = replay_transitions(self.replay_buffer, self.device, self._vec_normalize_env)
         fit_models(
             self.policy.ensemble,
@@ -71,5 +72,5 @@ class PlannedActing:
             self.holdout_ratio,
             self.cold_start,
             self.patience,
-            self.model_weight_decay,
+            self.policy.make_model_optimizer,
         )
