@@ -184,8 +184,13 @@ class Objective:
             raise ValueError(f"unknown objective {self.name!r}; choose one of {OBJECTIVES}")
         if self.ig_estimator not in IG_ESTIMATORS:
             raise ValueError(f"unknown ig_estimator {self.ig_estimator!r}; choose one of {IG_ESTIMATORS}")
-        if not self.preferred_reward_std > 0:
-            raise ValueError(f"preferred_reward_std must be > 0, got {self.preferred_reward_std}")
+        if not 0 < self.preferred_reward_std < math.inf:
+            raise ValueError(f"preferred_reward_std must be finite and > 0, got {self.preferred_reward_std}")
+        if self.preferred_reward is not None and not math.isfinite(self.preferred_reward):
+            raise ValueError(
+                f"preferred_reward must be finite or None, got {self.preferred_reward} (every score would be "
+                "NaN)"
+            )
         for name in ("info_weight", "extrinsic_weight"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} must be finite, got {getattr(self, name)}")
@@ -221,7 +226,9 @@ class Objective:
             extrinsic = zeros
         elif self.name in ("feef", "efe") and self.preferred_reward is not None:
             term = feef_extrinsic_kl if self.name == "feef" else efe_log_preference
-            value = term(reward_mean, self.preferred_reward, self.preferred_reward_std)
+            # In float64: the squared distance to the preference overflows float32 for rewards beyond ~1e19,
+            # which would score every candidate -inf and leave the plan arbitrary.
+            value = term(reward_mean.double(), self.preferred_reward, self.preferred_reward_std)
             extrinsic = -value if self.name == "feef" else value
         else:
             extrinsic = reward_mean

@@ -168,7 +168,8 @@ class SequencePlanner:
             samples = (mean[:, None] + std[:, None] * noise).clamp_(-1.0, 1.0)
             scores = score_fn(samples)
             best = scores.max(dim=1).values
-            w = self._weights(noise, std, scores)[..., None, None]
+            # Scores may be float64 (extreme rewards); q stays in the candidates' dtype.
+            w = self._weights(noise, std, scores).to(samples.dtype)[..., None, None]
             # A convex combination of feasible actions, up to rounding: clamp so the bounds hold exactly.
             new_mean = (w * samples).sum(1).clamp_(-1.0, 1.0)
             new_std = ((w * (samples - new_mean[:, None]).square()).sum(1)).sqrt().clamp_min(self.min_std)

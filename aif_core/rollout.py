@@ -84,8 +84,9 @@ def score_sequences(
         )
     shape = (n_batch, n_cand, n_particles)
     x = states[:, None, None, :].expand(*shape, -1).reshape(-1, states.shape[-1])
-    extrinsic = th.zeros(x.shape[0], device=x.device, dtype=x.dtype)
-    epistemic = th.zeros_like(extrinsic)
+    # The extrinsic sum is float64, like the FEEF/EFE terms: extreme rewards must not overflow the score.
+    extrinsic = th.zeros(x.shape[0], device=x.device, dtype=th.float64)
+    epistemic = th.zeros(x.shape[0], device=x.device, dtype=x.dtype)
     for t in range(horizon):
         a = actions[:, :, None, t, :].expand(*shape, action_dim).reshape(-1, action_dim)
         x, ext, epi = imagine_step(ensemble, reward_fn, objective, x, a, generator)
