@@ -15,7 +15,12 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from aif_core import Objective, RewardFn
 from sb3_aif.aif.policies import AIFPolicy, MlpPolicy
 from sb3_aif.common.acting import PlannedActing
-from sb3_aif.common.construction import check_policy_kwargs, resolve_policy_and_env
+from sb3_aif.common.construction import (
+    check_arguments,
+    check_policy_kwargs,
+    resolve_policy_and_env,
+    warn_endless_episodes,
+)
 
 SelfAIF = TypeVar("SelfAIF", bound="AIF")
 
@@ -132,6 +137,14 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         self.objective_config = Objective(
             objective, info_weight, extrinsic_weight, preferred_reward, preferred_reward_std, ig_estimator
         )
+        check_arguments(
+            self.objective_config,
+            ensemble_size,
+            n_epochs,
+            counts=dict(batch_size=batch_size),
+            learning_rates=dict(learning_rate=learning_rate),
+            train_freqs=dict(train_freq=train_freq),
+        )
         super().__init__(
             policy,
             env,
@@ -151,6 +164,9 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
             support_multi_env=True,
             seed=seed,
             sde_support=False,
+        )
+        warn_endless_episodes(
+            type(self).__name__, self.env, "train_freq", train_freq, "learn() never returns"
         )
         self.ensemble_size = ensemble_size
         self.horizon = horizon

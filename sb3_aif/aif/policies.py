@@ -22,6 +22,7 @@ from aif_core import (
     shift_plan,
 )
 from aif_core.rollout import SequenceScores
+from aif_core.validation import check_finite_observation, warn_non_finite_scores
 from sb3_aif.common.planning import ModelScoring
 
 
@@ -133,6 +134,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
             return last[0].score
 
         result = self.planner.plan(score, init_mean, generator=generator)
+        warn_non_finite_scores(result.best_score)
         if not deterministic:
             self._warm_start = shift_plan(result.mean)
         best = last[0].score.argmax(1, keepdim=True)
@@ -148,6 +150,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
         return self._predict(obs, deterministic)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        check_finite_observation(observation)
         return self.plan(observation.float(), deterministic)
 
 

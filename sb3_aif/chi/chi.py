@@ -17,7 +17,13 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from aif_core import Objective, RewardFn
 from sb3_aif.chi.policies import CHIPolicy, MlpPolicy
 from sb3_aif.common.acting import PlannedActing
-from sb3_aif.common.construction import check_policy_kwargs, resolve_policy_and_env
+from sb3_aif.common.construction import (
+    check_arguments,
+    check_policy_kwargs,
+    check_train_freq,
+    resolve_policy_and_env,
+    warn_endless_episodes,
+)
 
 SelfCHI = TypeVar("SelfCHI", bound="CHI")
 
@@ -192,6 +198,14 @@ class CHI(PlannedActing, SAC):
         )
         if not self.objective_config.plans:
             raise ValueError("CHI plans every action: the 'random' objective is not available")
+        check_arguments(
+            self.objective_config,
+            ensemble_size,
+            n_epochs,
+            counts=dict(batch_size=batch_size, model_batch_size=model_batch_size),
+            learning_rates=dict(learning_rate=learning_rate, model_learning_rate=model_learning_rate),
+            train_freqs=dict(train_freq=train_freq, model_train_freq=model_train_freq),
+        )
         super().__init__(
             policy,
             env,
@@ -238,23 +252,18 @@ class CHI(PlannedActing, SAC):
         self.model_batch_size = model_batch_size
         self.holdout_ratio = holdout_ratio
         self.cold_start = cold_start
-        self.model_train_freq = self._check_model_train_freq(model_train_freq)
+        self.model_train_freq = check_train_freq("model_train_freq", model_train_freq)
+        name = type(self).__name__
+        warn_endless_episodes(name, self.env, "train_freq", train_freq, "learn() never returns")
+        warn_endless_episodes(
+            name, self.env, "model_train_freq", model_train_freq, "the models are fitted only once"
+        )
         self.reward_fn = reward_fn
         # Step and episode counts at the last model fit, for model_train_freq.
         self._model_fit_timestep = 0
         self._model_fit_episode = 0
         if _init_setup_model:
             self._setup_model()
-
-    @staticmethod
-    def _check_model_train_freq(freq: int | tuple[int, str]) -> tuple[int, str]:
-        """``model_train_freq`` as a plain ``(n, unit)`` tuple (picklable, unlike SB3's TrainFreq)."""
-        n, unit = (freq, "step") if not isinstance(freq, tuple) else freq
-        if unit not in {u.value for u in TrainFrequencyUnit}:
-            raise ValueError(f"the unit of model_train_freq must be 'step' or 'episode', got {unit!r}")
-        if not isinstance(n, (int, np.integer)) or n < 1:
-            raise ValueError(f"the frequency of model_train_freq must be an integer >= 1, got {n!r}")
-        return int(n), unit
 
     def _setup_model(self) -> None:
         self.policy_kwargs.update(

@@ -22,6 +22,7 @@ from torch import nn
 
 from aif_core import Objective, PlanResult, RewardFn, SequencePlanner
 from aif_core.priors import amortised_prior
+from aif_core.validation import check_finite_observation, check_planning, warn_non_finite_scores
 from sb3_aif.common.planning import ModelScoring
 
 
@@ -139,9 +140,7 @@ class CHIPolicy(ModelScoring, SACPolicy):
             n_critics,
             share_features_extractor,
         )
-        for name, tol in (("kl_tol", kl_tol), ("std_tol", std_tol)):
-            if tol is not None and not tol > 0:
-                raise ValueError(f"{name} must be > 0 or None, got {tol}")
+        check_planning(n_particles, kl_tol, std_tol)
         self.model_net_arch = [200, 200, 200] if model_net_arch is None else list(model_net_arch)
         self.reward_net_arch = [200, 200] if reward_net_arch is None else list(reward_net_arch)
         self.model_activation_fn = model_activation_fn
@@ -245,7 +244,7 @@ class CHIPolicy(ModelScoring, SACPolicy):
         planned = self.planned_mask(init_std)
         mean, std = init_mean.clone(), init_std.clone()
         kl = th.zeros(n_batch, device=states.device)
-        best = th.full((n_batch,), math.nan, device=states.device)
+        best = th.full((n_batch,), math.nan, device=states.device, dtype=th.float64)
         if not planned.any():
             return PlanResult(mean, std, 0, kl, best)
         index = planned.nonzero().squeeze(1)
@@ -270,6 +269,7 @@ class CHIPolicy(ModelScoring, SACPolicy):
         generator = self.planning_generator(deterministic, states.device)
         prior_mean, prior_std = self.amortised_prior(states)
         result = self.iterate(states, prior_mean, prior_std, generator)
+        warn_non_finite_scores(result.best_score[self.planned_mask(prior_std)])
         self.last_plan = {
             "iterations": float(result.n_iterations),
             "amortised_std": prior_std.mean().item(),
@@ -280,6 +280,7 @@ class CHIPolicy(ModelScoring, SACPolicy):
         return result.mean[:, 0]
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        check_finite_observation(observation)
         if not self.plans:
             return self.actor(observation, deterministic)
         return self.plan(observation.float(), deterministic)

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import io
+import pathlib
 from typing import Any
 
 import numpy as np
+import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
 from sb3_aif.common.model_learning import check_step, fit_models, replay_transitions
 
@@ -16,9 +21,44 @@ class PlannedActing:
 
     Actions are random until :meth:`_random_until` says otherwise (SB3's warm-up, extended until the
     models have been fitted); only the plan of the step being taken is logged (not, say, an evaluation's).
-    Every stored step is checked for NaN or inf (a ``ValueError`` naming the env and the step, rather than a
-    model fitted on NaN), and :meth:`_on_dones` lets the algorithm react to episode ends.
+    Every stored step, the episodes' last observations and the first ``reset()`` are checked for NaN or inf
+    (a ``ValueError`` naming the env and the step, rather than a model fitted on NaN), and :meth:`_on_dones`
+    lets the algorithm react to episode ends. Loading refuses, with a message saying what to do, a file that
+    holds no model of this class and weights saved with (or without) a known ``reward_fn`` loaded without
+    (or with) one.
     """
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        check_step(self.num_timesteps, self.n_envs, self._last_obs, source=" (from reset())")
+        return out
+
+    def _setup_model(self) -> None:
+        name, own = type(self).__name__, self.policy_aliases["MlpPolicy"]
+        if not (isinstance(self.policy_class, type) and issubclass(self.policy_class, own)):
+            raise ValueError(
+                f"{name} needs a policy of class {own.__name__} (or a subclass), got {self.policy_class!r}; "
+                "a saved model loads only with the algorithm class that saved it"
+            )
+        # Saved with the model: on load it says whether the weights have a learned reward model.
+        given = self.reward_fn is not None
+        trained = getattr(self, "_trained_with_reward_fn", given)
+        if trained and not given:
+            raise ValueError(
+                f"the model was trained with a known reward function: load it with {name}.load(path, "
+                "reward_fn=<the same function>) (a function is code, not saved state)"
+            )
+        if given and not trained:
+            raise ValueError("the model was trained with a learned reward model: load it without reward_fn")
+        self._trained_with_reward_fn = given
+        super()._setup_model()
 
     def _sample_action(
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
@@ -44,7 +84,7 @@ class PlannedActing:
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        check_step(new_obs, reward, len(dones), self.num_timesteps)
+        check_step(self.num_timesteps, len(dones), new_obs, reward, infos)
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         if dones.any():
             self._on_dones(dones)
@@ -55,6 +95,52 @@ class PlannedActing:
     def _excluded_save_params(self) -> list[str]:
         # A user's reward function is code, not state: pass it again to load().
         return [*super()._excluded_save_params(), "reward_fn"]
+
+    @classmethod
+    def load(
+        cls,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> Any:
+        """SB3's ``load``, with a ``ValueError`` for a file that is not a saved model of this class.
+
+        **Load only files you trust**: like every SB3 model file, the zip holds pickled (cloudpickle)
+        objects, and unpickling a crafted file runs arbitrary code. The same holds for
+        ``load_replay_buffer``.
+
+        :param path: the saved zip (the ``.zip`` suffix may be left out) or a file object.
+        :param env: the env to continue learning in (its spaces must match the saved ones), or None.
+        :param device: torch device of the loaded model.
+        :param custom_objects: objects replacing saved ones on load (SB3's meaning).
+        :param print_system_info: print the saving and the current system's versions.
+        :param force_reset: reset the env before the next ``learn`` (SB3's meaning).
+        :param kwargs: attributes to set on the model, e.g. ``reward_fn=`` for a model trained with one.
+        :return: the loaded model.
+        """
+        try:
+            return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        except AssertionError as exc:
+            if "No data found" not in str(exc):
+                raise
+            raise ValueError(
+                f"{path} is not a saved {cls.__name__} model: the zip holds no SB3 'data' entry"
+            ) from None
+
+    def load_replay_buffer(
+        self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True
+    ) -> None:
+        """SB3's ``load_replay_buffer``. **Load only files you trust**: the buffer file is a pickle, and
+        unpickling a crafted file runs arbitrary code.
+
+        :param path: the pickled replay buffer (``save_replay_buffer``'s file).
+        :param truncate_last_traj: treat the buffer's last, unfinished episode as ended (SB3's meaning).
+        """
+        super().load_replay_buffer(path, truncate_last_traj)
 
     def _fit_world_models(self, batch_size: int, learning_rate: float) -> None:
         """Fit ``policy.ensemble`` and ``policy.reward_model`` on the whole replay buffer (``n_epochs``,

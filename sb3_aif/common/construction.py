@@ -1,12 +1,20 @@
-"""Constructor steps AIF and CHI share: the ``(env)`` shorthand, early space checks, reserved kwargs."""
+"""Constructor steps AIF and CHI share: the ``(env)`` shorthand, early space checks, reserved kwargs and the
+argument checks (the numeric ones are :mod:`aif_core.validation`'s, shared with the TorchRL classes)."""
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterable
 from typing import Any
 
+import numpy as np
+from gymnasium.wrappers import TimeLimit
 from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.type_aliases import TrainFrequencyUnit
+from stable_baselines3.common.vec_env import VecEnv
 
+from aif_core import Objective
+from aif_core.validation import check_int, check_positive, warn_pointless
 from sb3_aif.common.spaces import check_spaces
 
 
@@ -37,3 +45,69 @@ def check_policy_kwargs(
     clash = sorted(set(policy_kwargs or {}) & set(reserved))
     if clash:
         raise ValueError(f"pass {clash} as {algorithm} arguments, not in policy_kwargs")
+
+
+def check_train_freq(name: str, freq: int | tuple[int, str]) -> tuple[int, str]:
+    """A training frequency as a plain ``(n, unit)`` tuple (picklable, unlike SB3's TrainFreq), or
+    ``ValueError`` naming the argument unless ``n`` is an integer >= 1 and the unit "step" or "episode"."""
+    n, unit = (freq, "step") if not isinstance(freq, tuple) else freq
+    if unit not in {u.value for u in TrainFrequencyUnit}:
+        raise ValueError(f"the unit of {name} must be 'step' or 'episode', got {unit!r}")
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"the frequency of {name} must be an integer >= 1, got {n!r}")
+    return int(n), unit
+
+
+def check_arguments(
+    objective: Objective,
+    ensemble_size: int,
+    n_epochs: int,
+    counts: dict[str, int],
+    learning_rates: dict[str, Any],
+    train_freqs: dict[str, int | tuple[int, str]],
+) -> None:
+    """Reject bad training arguments at construction, naming each (rather than a late error in torch or an
+    SB3 assertion), and warn about pointless ones (:func:`aif_core.validation.warn_pointless`).
+
+    :param objective: the scoring objective.
+    :param ensemble_size: members of the transition ensemble (>= 1).
+    :param n_epochs: model epochs per fit (>= 0; 0 warns).
+    :param counts: integer arguments that must be >= 1 (batch sizes), by name.
+    :param learning_rates: learning rates, floats or SB3 schedules (checked at progress 1), by name.
+    :param train_freqs: training frequencies (:func:`check_train_freq`), by name.
+    """
+    check_int("ensemble_size", ensemble_size)
+    check_int("n_epochs", n_epochs, minimum=0)
+    for name, value in counts.items():
+        check_int(name, value)
+    for name, rate in learning_rates.items():
+        if callable(rate):
+            name, rate = f"{name} (the schedule's value at progress 1)", rate(1.0)
+        check_positive(name, rate)
+    for name, freq in train_freqs.items():
+        check_train_freq(name, freq)
+    warn_pointless(objective, ensemble_size, n_epochs)
+
+
+def warn_endless_episodes(algorithm: str, env: VecEnv | None, name: str, freq: Any, consequence: str) -> None:
+    """Warn when ``freq`` counts episodes but the env has no time limit: an episode that never ends would
+    never reach the frequency.
+
+    :param algorithm: the algorithm's name, for the message.
+    :param env: the (vectorised) env; None when loading without one.
+    :param name: the frequency argument's name.
+    :param freq: its value.
+    :param consequence: what happens when the episodes never end, for the message.
+    """
+    if env is None or check_train_freq(name, freq)[1] != TrainFrequencyUnit.EPISODE.value:
+        return
+    spec = env.get_attr("spec", [0])[0]
+    if getattr(spec, "max_episode_steps", None) or env.env_is_wrapped(TimeLimit, [0])[0]:
+        return
+    warnings.warn(
+        f"{algorithm}: {name}={freq!r} counts episodes, but the env has no time limit (no TimeLimit wrapper "
+        f"or spec.max_episode_steps); if its episodes never end, {consequence}. Pass {name}=(n, 'step') or "
+        "wrap the env in gymnasium.wrappers.TimeLimit",
+        UserWarning,
+        stacklevel=3,
+    )

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -13,13 +15,38 @@ from stable_baselines3.common.vec_env import VecNormalize
 from aif_core import GaussianEnsemble, RewardModel, check_finite, fit_ensemble, fit_reward
 
 
-def check_step(new_obs: np.ndarray, reward: np.ndarray, n_envs: int, step: int) -> None:
-    """Raise ``ValueError`` naming the env and the step when an env returned NaN or inf."""
-    for name, value in (("observation", new_obs), ("reward", reward)):
-        bad = ~np.isfinite(np.asarray(value, dtype=np.float64)).reshape(n_envs, -1).all(-1)
+def check_step(
+    step: int,
+    n_envs: int,
+    observation: np.ndarray,
+    reward: np.ndarray | None = None,
+    infos: Sequence[dict[str, Any]] = (),
+    source: str = "",
+) -> None:
+    """Raise ``ValueError`` naming the env and the step when an env returned NaN or inf.
+
+    :param step: the step, for the message.
+    :param n_envs: number of envs (rows of ``observation`` and ``reward``).
+    :param observation: the observations returned by ``step`` or ``reset``.
+    :param reward: the rewards, or None (after a reset).
+    :param infos: the step's infos: the last observation of an ended episode, which SB3 moves to
+        ``infos[i]["terminal_observation"]`` (``observation`` then holds the next episode's first), is
+        checked as that env's observation.
+    :param source: appended to the message, e.g. where the observation came from.
+    """
+
+    def non_finite(value: Any) -> np.ndarray:
+        return ~np.isfinite(np.asarray(value, dtype=np.float64)).reshape(n_envs, -1).all(-1)
+
+    bad_obs = non_finite(observation)
+    for i, info in enumerate(infos):
+        if "terminal_observation" in info:
+            bad_obs[i] |= not np.isfinite(np.asarray(info["terminal_observation"], dtype=np.float64)).all()
+    checks = [("observation", bad_obs)] + ([] if reward is None else [("reward", non_finite(reward))])
+    for name, bad in checks:
         if bad.any():
             envs = np.flatnonzero(bad).tolist()
-            raise ValueError(f"non-finite {name} from env index {envs} at step {step}")
+            raise ValueError(f"non-finite {name} from env index {envs} at step {step}{source}")
 
 
 def replay_transitions(

@@ -6,6 +6,7 @@ import torch as th
 
 from aif_core import GaussianEnsemble, Objective, RewardFn, RewardModel, score_sequences
 from aif_core.rollout import SequenceScores
+from aif_core.validation import check_planning
 
 #: Seed of the generator behind ``predict(..., deterministic=True)``: the same observation and weights
 #: always give the same action, also after save/load.
@@ -35,8 +36,7 @@ class ModelScoring:
     ) -> None:
         """Set ``ensemble``, ``reward_model`` (None when ``reward_fn`` is given), ``reward_fn`` and
         ``n_particles`` (``ValueError`` unless >= 1)."""
-        if n_particles < 1:
-            raise ValueError(f"n_particles must be >= 1, got {n_particles}")
+        check_planning(n_particles)
         self.n_particles = n_particles
         self.reward_fn = reward_fn
         self.ensemble = GaussianEnsemble(state_dim, action_dim, ensemble_size, net_arch, activation_fn)
