@@ -20,6 +20,12 @@ from torchrl.modules.planners import MPCPlannerBase
 
 from aif_core import Objective, PlanResult, SequencePlanner, SequenceScores, score_sequences
 from aif_core.priors import amortised_prior
+from aif_core.validation import (
+    check_finite_observation,
+    check_planning,
+    warn_non_finite_scores,
+    warn_pointless,
+)
 from torchrl_aif._utils import check_world_model_specs
 from torchrl_aif.envs import AIFModelEnv
 from torchrl_aif.world_model import EnsembleWorldModel
@@ -127,6 +133,8 @@ class EFEPlanner(MPCPlannerBase):
         objective = Objective(objective) if isinstance(objective, str) else objective
         if not objective.plans:
             raise ValueError(f"objective {objective.name!r} does not plan; choose one that scores sequences")
+        check_planning(n_particles, kl_tol)
+        warn_pointless(objective, world_model.ensemble.ensemble_size)
         # Clear errors now rather than shape errors inside the first rollout.
         check_world_model_specs(world_model, env.full_observation_spec, env.full_action_spec, action_key)
         ensemble = world_model.ensemble
@@ -160,8 +168,11 @@ class EFEPlanner(MPCPlannerBase):
         return self.sequence_planner.horizon
 
     def _states(self, tensordict: TensorDictBase) -> tuple[th.Tensor, th.Size]:
-        """Start states (B, S), flattened once from the tensordict, and the batch shape."""
-        obs = tensordict.get(self.world_model.observation_key)
+        """Start states (B, S), flattened once from the tensordict, and the batch shape (``ValueError`` when
+        an observation is NaN or inf)."""
+        key = self.world_model.observation_key
+        obs = tensordict.get(key)
+        check_finite_observation(obs, f"observation {key!r}")
         return obs.reshape(-1, self.world_model.ensemble.state_dim), obs.shape[:-1]
 
     def _score_fn(self, states: th.Tensor):
@@ -238,6 +249,7 @@ class EFEPlanner(MPCPlannerBase):
         with th.inference_mode():
             result = self.sequence_planner.plan(self._score_fn(states), init_mean, init_std, self.generator)
         self.last_plan = result
+        warn_non_finite_scores(result.best_score)
         # A clone outside inference mode is an ordinary tensor, safe to store and reuse under autograd.
         action = self.world_model.unscale_action(result.mean[:, 0].clone())
         return action.reshape(*batch, action.shape[-1])

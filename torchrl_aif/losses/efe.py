@@ -18,6 +18,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import LossModule
 
 from aif_core import Objective, imagine_step
+from aif_core.validation import check_int, warn_pointless
 from torchrl_aif.world_model import EnsembleWorldModel
 
 
@@ -97,8 +98,9 @@ class EFELoss(LossModule):
         objective = Objective(objective) if isinstance(objective, str) else objective
         if not objective.plans:
             raise ValueError(f"objective {objective.name!r} scores no rollouts; choose another")
-        if horizon < 1 or n_particles < 1:
-            raise ValueError(f"horizon and n_particles must be >= 1, got {horizon} and {n_particles}")
+        check_int("horizon", horizon)
+        check_int("n_particles", n_particles)
+        warn_pointless(objective, world_model.ensemble.ensemble_size)
         self.actor_network = actor_network
         self.world_model = world_model
         self.objective = objective
