@@ -10,6 +10,8 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+import torch as th
+
 from benchmarks import progress, store
 from benchmarks.algorithms import ALGORITHMS
 from benchmarks.jobs import Job
@@ -96,6 +98,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def device_problem(device: str) -> str | None:
+    """Why ``--device`` cannot be used on this machine, or None: an unknown name, or CUDA where there is
+    none (SB3 would silently fall back to the CPU and the results would be recorded as a CUDA run's)."""
+    if device == "auto":
+        return None
+    try:
+        parsed = th.device(device)
+    except RuntimeError:
+        return f"--device {device!r} is not a torch device; use cpu, cuda, cuda:<index> or auto"
+    if parsed.type == "cuda" and parsed.index is not None and parsed.index >= th.cuda.device_count():
+        return f"--device {device!r}: torch sees {th.cuda.device_count()} CUDA device(s) on this machine"
+    if parsed.type == "cuda" and not th.cuda.is_available():
+        return f"--device {device!r}: CUDA is not available to torch {th.__version__} here; use --device cpu"
+    if parsed.type not in ("cpu", "cuda"):
+        return f"--device {device!r}: the agents run on cpu or cuda only"
+    return None
+
+
 def select_jobs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> list[Job]:
     """The jobs the arguments name; ``parser.error`` (exit status 2) for anything unknown."""
 
@@ -114,6 +134,8 @@ def select_jobs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> li
     profile = args.profile or suite.default_profile
     if profile not in PROFILES:
         parser.error(f"unknown profile {profile!r}; known profiles: {', '.join(PROFILES)}")
+    if args.seeds is not None and any(seed < 0 for seed in args.seeds):
+        parser.error(f"--seeds must be integers >= 0, got {' '.join(map(str, args.seeds))}")
     check("task", args.task, TASKS, suite.tasks)
     check("algorithm", args.algorithm, ALGORITHMS, suite.algorithms)
     jobs = suite.jobs(profile, args.task, args.algorithm, args.seeds)
@@ -187,6 +209,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "quick":
         args.suite, args.task, args.algorithm, args.seeds = "quick", None, None, None
     jobs = select_jobs(parser, args)
+    problem = device_problem(args.device) if args.device is not None else None
+    if problem is not None:
+        parser.error(problem)
     if SUITES[args.suite].kind == "throughput":
         from benchmarks.throughput_suite import run_throughput
 

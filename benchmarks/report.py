@@ -197,7 +197,7 @@ def task_section(task: str, jobs: list[JobRecords]) -> str:
         )
     seeds = sorted({j.start["seed"] for j in finished})
     lines += ["", f"Seeds: {', '.join(map(str, seeds)) or 'none finished'}.", ""]
-    unfinished = [j.path.name for j in jobs if not j.finished]
+    unfinished = [j.describe() for j in jobs if not j.finished]
     if unfinished:
         lines += [f"Unfinished (not counted): {', '.join(unfinished)}.", ""]
     lines.append(markdown_table(table_rows(dict(sorted(by_algorithm.items())))))

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import threading
+import time
 from abc import ABC, abstractmethod
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -40,16 +42,39 @@ class SerialRunner(Runner):
             yield run_job(job, results_dir, self.threads, device, self.progress)
 
 
+def exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
+    """Worker initializer: end this process (status 1) within ``poll_s`` of its parent's death.
+
+    A parent killed with SIGKILL cannot shut its pool down; its workers would finish their job, then block
+    forever on the pipe to it, each holding its memory. A daemon thread checks the parent's pid instead of a
+    Linux-only parent-death signal, so this works wherever ``os.getppid`` does.
+    """
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+def worker_pool(n_workers: int) -> ProcessPoolExecutor:
+    """``n_workers`` spawned processes (fork is unsafe with torch threads) that exit when this one dies."""
+    context = multiprocessing.get_context("spawn")
+    return ProcessPoolExecutor(
+        n_workers, mp_context=context, initializer=exit_with_parent, initargs=(os.getpid(),)
+    )
+
+
 class ProcessPoolRunner(Runner):
-    """``n_workers`` spawned processes (fork is unsafe with torch threads), each with cores // n threads."""
+    """``n_workers`` spawned processes (:func:`worker_pool`), each with cores // n threads."""
 
     def __init__(self, n_workers: int, threads: int | None = None) -> None:
         self.n_workers = n_workers
         self.threads = threads or max(1, (os.cpu_count() or 1) // n_workers)
 
     def run(self, jobs: Sequence[Job], results_dir: Path, device: str | None = None) -> Iterator[JobOutcome]:
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(self.n_workers, mp_context=context) as pool:
+        with worker_pool(self.n_workers) as pool:
             futures = {pool.submit(run_job, job, results_dir, self.threads, device): job for job in jobs}
             for future in as_completed(futures):
                 try:

@@ -28,16 +28,24 @@ def now() -> str:
     return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
 
 
-def read_records(path: Path) -> list[dict[str, Any]]:
-    """All records of a job file; a line cut short by a kill (always the last) is dropped."""
-    records = []
+def scan_records(path: Path) -> tuple[list[dict[str, Any]], int | None]:
+    """The records of a job file up to its first unreadable line, and that line's number (1-based) when it
+    is not the last line, i.e. when the file is corrupt rather than cut short by a kill (else None)."""
+    records: list[dict[str, Any]] = []
     with open(path) as f:
-        for line in f:
-            try:
-                records.append(json.loads(line))
-            except json.JSONDecodeError:
-                break
-    return records
+        lines = f.readlines()
+    for number, line in enumerate(lines, 1):
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:
+            return records, (number if number < len(lines) else None)
+    return records, None
+
+
+def read_records(path: Path) -> list[dict[str, Any]]:
+    """All records of a job file; a line cut short by a kill (always the last) is dropped, and so is
+    everything from a corrupt line on (:func:`scan_records` says which)."""
+    return scan_records(path)[0]
 
 
 def job_status(path: Path) -> str:
@@ -119,21 +127,28 @@ class JobRecords:
     start: dict[str, Any] | None
     episodes: list[dict[str, Any]]
     done: dict[str, Any] | None
+    #: Number of a corrupt line inside the file (records from it on are not read), or None.
+    corrupt_line: int | None = None
 
     @property
     def finished(self) -> bool:
         return self.done is not None
 
+    def describe(self) -> str:
+        """The file as ``suite/profile/task/algorithm/seed<k>.jsonl``, with the corrupt line if any."""
+        name = "/".join(self.path.parts[-5:])
+        return name if self.corrupt_line is None else f"{name} (line {self.corrupt_line} is corrupt)"
+
 
 def load_job(path: Path) -> JobRecords:
     """Parse one job file."""
-    records = read_records(path)
+    records, corrupt_line = scan_records(path)
     by_type: dict[str, list[dict[str, Any]]] = {"start": [], "episode": [], "done": []}
     for r in records:
         by_type.setdefault(r.get("type", ""), []).append(r)
     start = by_type["start"][0] if by_type["start"] else None
     done = by_type["done"][-1] if by_type["done"] else None
-    return JobRecords(path, start, by_type["episode"], done)
+    return JobRecords(path, start, by_type["episode"], done, corrupt_line)
 
 
 def load_results(results_dir: Path, suite: str | None = None, profile: str | None = None) -> list[JobRecords]:
