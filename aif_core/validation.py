@@ -30,6 +30,13 @@ def check_positive(name: str, value: object) -> float:
     return float(value)
 
 
+def check_fraction(name: str, value: object) -> float:
+    """``value`` as a float, or ``ValueError`` unless it is a number in [0, 1)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0 <= value < 1:
+        raise ValueError(f"{name} must be a number in [0, 1), got {value!r}")
+    return float(value)
+
+
 def check_tolerance(name: str, value: float | None) -> float | None:
     """An early-stopping tolerance: None (off) or a finite number > 0 (``ValueError`` otherwise)."""
     return None if value is None else check_positive(f"{name} (or None)", value)
@@ -56,7 +63,7 @@ def warn_pointless(objective: Objective, ensemble_size: int, n_epochs: int | Non
             UserWarning,
             stacklevel=3,
         )
-    if objective.info_weight < 0 and objective.name != "reward":
+    if objective.info_weight < 0 and objective.name in ("feef", "efe", "info", "variance"):
         warnings.warn(
             f"info_weight={objective.info_weight} < 0 penalises the epistemic value: plans avoid what the "
             "model does not know instead of exploring it",

@@ -141,7 +141,8 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
             self.objective_config,
             ensemble_size,
             n_epochs,
-            counts=dict(batch_size=batch_size),
+            holdout_ratio,
+            counts=dict(buffer_size=buffer_size, batch_size=batch_size),
             learning_rates=dict(learning_rate=learning_rate),
             train_freqs=dict(train_freq=train_freq),
         )

@@ -202,7 +202,8 @@ class CHI(PlannedActing, SAC):
             self.objective_config,
             ensemble_size,
             n_epochs,
-            counts=dict(batch_size=batch_size, model_batch_size=model_batch_size),
+            holdout_ratio,
+            counts=dict(buffer_size=buffer_size, batch_size=batch_size, model_batch_size=model_batch_size),
             learning_rates=dict(learning_rate=learning_rate, model_learning_rate=model_learning_rate),
             train_freqs=dict(train_freq=train_freq, model_train_freq=model_train_freq),
         )

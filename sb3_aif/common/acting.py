@@ -24,8 +24,8 @@ class PlannedActing:
     Every stored step, the episodes' last observations and the first ``reset()`` are checked for NaN or inf
     (a ``ValueError`` naming the env and the step, rather than a model fitted on NaN), and :meth:`_on_dones`
     lets the algorithm react to episode ends. Loading refuses, with a message saying what to do, a file that
-    holds no model of this class and weights saved with (or without) a known ``reward_fn`` loaded without
-    (or with) one.
+    holds no model of this class, and a model trained with (or without) a known ``reward_fn`` loaded
+    without (or with) one.
     """
 
     def _setup_learn(

@@ -14,7 +14,7 @@ from stable_baselines3.common.type_aliases import TrainFrequencyUnit
 from stable_baselines3.common.vec_env import VecEnv
 
 from aif_core import Objective
-from aif_core.validation import check_int, check_positive, warn_pointless
+from aif_core.validation import check_fraction, check_int, check_positive, warn_pointless
 from sb3_aif.common.spaces import check_spaces
 
 
@@ -62,6 +62,7 @@ def check_arguments(
     objective: Objective,
     ensemble_size: int,
     n_epochs: int,
+    holdout_ratio: float,
     counts: dict[str, int],
     learning_rates: dict[str, Any],
     train_freqs: dict[str, int | tuple[int, str]],
@@ -72,12 +73,14 @@ def check_arguments(
     :param objective: the scoring objective.
     :param ensemble_size: members of the transition ensemble (>= 1).
     :param n_epochs: model epochs per fit (>= 0; 0 warns).
-    :param counts: integer arguments that must be >= 1 (batch sizes), by name.
+    :param holdout_ratio: held-out share of the model fits, in [0, 1).
+    :param counts: integer arguments that must be >= 1 (batch and buffer sizes), by name.
     :param learning_rates: learning rates, floats or SB3 schedules (checked at progress 1), by name.
     :param train_freqs: training frequencies (:func:`check_train_freq`), by name.
     """
     check_int("ensemble_size", ensemble_size)
     check_int("n_epochs", n_epochs, minimum=0)
+    check_fraction("holdout_ratio", holdout_ratio)
     for name, value in counts.items():
         check_int(name, value)
     for name, rate in learning_rates.items():

@@ -9,6 +9,7 @@ import torch as th
 from aif_core import GaussianEnsemble, Objective, SequencePlanner, score_sequences
 from aif_core.validation import (
     check_finite_observation,
+    check_fraction,
     check_int,
     check_planning,
     check_positive,
@@ -32,6 +33,12 @@ def test_check_int_and_positive_accept_and_convert():
 def test_check_positive_rejects(value):
     with pytest.raises(ValueError, match="lr must be a finite number > 0"):
         check_positive("lr", value)
+
+
+@pytest.mark.parametrize("value", [-0.1, 1.0, math.nan, None])
+def test_check_fraction_rejects(value):
+    with pytest.raises(ValueError, match=rf"holdout_ratio must be a number in \[0, 1\), got {value!r}"):
+        check_fraction("holdout_ratio", value)
 
 
 def test_check_planning_messages():
@@ -60,6 +67,7 @@ def test_pointless_settings_warn_and_meaningful_ones_do_not():
         warn_pointless(Objective("variance"), ensemble_size=1, n_epochs=1)
         warn_pointless(Objective("feef", info_weight=0.0), ensemble_size=1)
         warn_pointless(Objective("reward", info_weight=-1.0), ensemble_size=1)
+        warn_pointless(Objective("random", info_weight=-1.0), ensemble_size=1)
 
 
 def test_non_finite_observation_names_the_rows():
