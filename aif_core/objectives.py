@@ -219,19 +219,20 @@ class Objective:
             None when :attr:`uses_members` is False.
         :param logvar: (E, M, S) member log-variances, or None likewise.
         :param generator: random generator for the ``knn`` estimator.
-        :return: extrinsic value (M,) and epistemic value (M,).
+        :return: extrinsic value (M,), float64, and epistemic value (M,) in ``reward_mean``'s dtype.
         """
         zeros = th.zeros_like(reward_mean)
+        # Extrinsic values in float64: the squared distance to the preference overflows float32 for rewards
+        # beyond ~1e19, which would score every candidate -inf and leave the plan arbitrary.
+        reward64 = reward_mean.double()
         if self.name == "info":
-            extrinsic = zeros
+            extrinsic = th.zeros_like(reward64)
         elif self.name in ("feef", "efe") and self.preferred_reward is not None:
             term = feef_extrinsic_kl if self.name == "feef" else efe_log_preference
-            # In float64: the squared distance to the preference overflows float32 for rewards beyond ~1e19,
-            # which would score every candidate -inf and leave the plan arbitrary.
-            value = term(reward_mean.double(), self.preferred_reward, self.preferred_reward_std)
+            value = term(reward64, self.preferred_reward, self.preferred_reward_std)
             extrinsic = -value if self.name == "feef" else value
         else:
-            extrinsic = reward_mean
+            extrinsic = reward64
         if self.name in ("feef", "efe", "info") and self.info_weight != 0:
             epistemic = information_gain(mean, logvar, self.ig_estimator, generator)
         elif self.name == "variance" and self.info_weight != 0:

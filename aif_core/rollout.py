@@ -19,7 +19,11 @@ from aif_core.reward import RewardFn
 
 @dataclass
 class SequenceScores:
-    """Scores of candidate sequences, each (B, N): the total and its unweighted parts, particle-averaged."""
+    """Scores of candidate sequences, each (B, N): the total and its unweighted parts, particle-averaged.
+
+    ``score`` and ``extrinsic`` are float64 (the extrinsic sum of rewards of any size stays finite);
+    ``epistemic`` keeps the states' dtype.
+    """
 
     score: th.Tensor
     extrinsic: th.Tensor
@@ -84,7 +88,7 @@ def score_sequences(
         )
     shape = (n_batch, n_cand, n_particles)
     x = states[:, None, None, :].expand(*shape, -1).reshape(-1, states.shape[-1])
-    # The extrinsic sum is float64, like the FEEF/EFE terms: extreme rewards must not overflow the score.
+    # The extrinsic sum is float64, like the step values: extreme rewards must not overflow the score.
     extrinsic = th.zeros(x.shape[0], device=x.device, dtype=th.float64)
     epistemic = th.zeros(x.shape[0], device=x.device, dtype=x.dtype)
     for t in range(horizon):

@@ -22,7 +22,7 @@ from torch import nn
 
 from aif_core import Objective, PlanResult, RewardFn, SequencePlanner
 from aif_core.priors import amortised_prior
-from aif_core.validation import check_finite_observation, check_planning, warn_non_finite_scores
+from aif_core.validation import check_finite_observation, check_tolerance, warn_non_finite_scores
 from sb3_aif.common.planning import ModelScoring
 
 
@@ -140,7 +140,8 @@ class CHIPolicy(ModelScoring, SACPolicy):
             n_critics,
             share_features_extractor,
         )
-        check_planning(n_particles, kl_tol, std_tol)
+        check_tolerance("kl_tol", kl_tol)  # n_particles is checked with the models
+        check_tolerance("std_tol", std_tol)
         self.model_net_arch = [200, 200, 200] if model_net_arch is None else list(model_net_arch)
         self.reward_net_arch = [200, 200] if reward_net_arch is None else list(reward_net_arch)
         self.model_activation_fn = model_activation_fn

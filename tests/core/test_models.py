@@ -135,7 +135,8 @@ def test_rollout_scores_a_known_trajectory():
     scores = score_sequences(model, reward_fn, Objective("reward"), states, actions, n_particles=3)
     tau = th.arange(3.0)
     expected = (states[:, None, 0:1] + 0.5 * tau).sum(-1) + actions[..., 0].sum(-1)
-    th.testing.assert_close(scores.score, expected, atol=1e-4, rtol=0)
+    # The score is float64: the extrinsic sum is, so that extreme rewards cannot overflow it.
+    th.testing.assert_close(scores.score, expected.double(), atol=1e-4, rtol=0)
     th.testing.assert_close(scores.epistemic, th.zeros(2, 4))
 
 

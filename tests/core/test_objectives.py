@@ -154,24 +154,25 @@ def test_ensemble_variance_by_hand():
 
 def test_objective_terms_and_weights_applied_once():
     reward = th.tensor([0.0, 1.0])
+    reward64 = reward.double()  # extrinsic values are float64, so that extreme rewards stay finite
     mean, logvar = random_members(3, 2, 2, spread=1.0)
     ig = information_gain(mean, logvar)
     feef = Objective("feef", info_weight=0.3, extrinsic_weight=2.0, preferred_reward=1.0)
     ext, epi = feef.step_values(reward, mean, logvar)
-    th.testing.assert_close(ext, -feef_extrinsic_kl(reward, 1.0))
+    th.testing.assert_close(ext, -feef_extrinsic_kl(reward64, 1.0))
     th.testing.assert_close(epi, ig)
     th.testing.assert_close(feef.combine(ext, epi), 2.0 * ext + 0.3 * ig)
     ext, epi = Objective("feef").step_values(reward, mean, logvar)  # no preference: expected reward
-    th.testing.assert_close(ext, reward)
+    th.testing.assert_close(ext, reward64)
     ext, epi = Objective("reward").step_values(reward, mean, logvar)
-    assert th.equal(epi, th.zeros(2)) and th.equal(ext, reward)
+    assert th.equal(epi, th.zeros(2)) and th.equal(ext, reward64)
     ext, epi = Objective("info").step_values(reward, mean, logvar)
-    assert th.equal(ext, th.zeros(2))
+    assert th.equal(ext, th.zeros(2, dtype=th.float64))
     th.testing.assert_close(epi, ig)
     ext, epi = Objective("variance").step_values(reward, mean, logvar)
     th.testing.assert_close(epi, ensemble_variance(logvar))
     ext, epi = Objective("efe", preferred_reward=1.0).step_values(reward, mean, logvar)
-    th.testing.assert_close(ext, efe_log_preference(reward, 1.0))
+    th.testing.assert_close(ext, efe_log_preference(reward64, 1.0))
     assert not Objective("random").plans
 
 
