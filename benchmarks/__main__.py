@@ -10,11 +10,10 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-import torch as th
-
 from benchmarks import progress, store
 from benchmarks.algorithms import ALGORITHMS
 from benchmarks.jobs import Job
+from benchmarks.machine import device_problem
 from benchmarks.profiles import PROFILES
 from benchmarks.report import available, write_claims, write_report
 from benchmarks.runners import make_runner
@@ -96,24 +95,6 @@ def build_parser() -> argparse.ArgumentParser:
     running(quick, jobs=os.cpu_count() or 1)
     common(quick)
     return parser
-
-
-def device_problem(device: str) -> str | None:
-    """Why ``--device`` cannot be used on this machine, or None: an unknown name, or CUDA where there is
-    none (SB3 would silently fall back to the CPU and the results would be recorded as a CUDA run's)."""
-    if device == "auto":
-        return None
-    try:
-        parsed = th.device(device)
-    except RuntimeError:
-        return f"--device {device!r} is not a torch device; use cpu, cuda, cuda:<index> or auto"
-    if parsed.type == "cuda" and parsed.index is not None and parsed.index >= th.cuda.device_count():
-        return f"--device {device!r}: torch sees {th.cuda.device_count()} CUDA device(s) on this machine"
-    if parsed.type == "cuda" and not th.cuda.is_available():
-        return f"--device {device!r}: CUDA is not available to torch {th.__version__} here; use --device cpu"
-    if parsed.type not in ("cpu", "cuda"):
-        return f"--device {device!r}: the agents run on cpu or cuda only"
-    return None
 
 
 def select_jobs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> list[Job]:

@@ -1,4 +1,5 @@
-"""What ran where: machine description and git commit, recorded in every job's start record."""
+"""What ran where: machine description and git commit, recorded in every job's start record, and whether a
+requested device exists here."""
 
 from __future__ import annotations
 
@@ -40,3 +41,21 @@ def commit_info() -> dict[str, Any] | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return dict(commit=sha, dirty=dirty)
+
+
+def device_problem(device: str) -> str | None:
+    """Why ``--device`` cannot be used on this machine, or None: an unknown name, or CUDA where there is
+    none (SB3 would silently fall back to the CPU and the results would be recorded as a CUDA run's)."""
+    if device == "auto":
+        return None
+    try:
+        parsed = th.device(device)
+    except RuntimeError:
+        return f"--device {device!r} is not a torch device; use cpu, cuda, cuda:<index> or auto"
+    if parsed.type == "cuda" and parsed.index is not None and parsed.index >= th.cuda.device_count():
+        return f"--device {device!r}: torch sees {th.cuda.device_count()} CUDA device(s) on this machine"
+    if parsed.type == "cuda" and not th.cuda.is_available():
+        return f"--device {device!r}: CUDA is not available to torch {th.__version__} here; use --device cpu"
+    if parsed.type not in ("cpu", "cuda"):
+        return f"--device {device!r}: the agents run on cpu or cuda only"
+    return None

@@ -36,7 +36,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from aif_core import GaussianEnsemble, Objective, RewardModel, SequencePlanner, score_sequences
-from benchmarks.machine import commit_info, machine_info
+from benchmarks.machine import commit_info, device_problem, machine_info
 from benchmarks.store import now
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -351,6 +351,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--profile", action="store_true", help="profile the planner even when on target")
     parser.add_argument("--results-dir", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
+    problem = device_problem(args.device)
+    if problem is not None:
+        parser.error(problem)
     cores = os.cpu_count() or 1
     result: dict[str, Any] = dict(
         date=now(),

@@ -40,6 +40,15 @@ def test_bad_cli_values_exit_2_with_one_line(
     assert not any(tmp_path.iterdir())  # nothing ran
 
 
+def test_throughput_cli_checks_its_device_too(capsys: pytest.CaptureFixture, tmp_path: Path) -> None:
+    from benchmarks.throughput import main as throughput_main
+
+    with pytest.raises(SystemExit) as exit_info:
+        throughput_main(["--device", "bogus", "--results-dir", str(tmp_path)])
+    assert exit_info.value.code == 2 and "--device 'bogus' is not a torch device" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+
+
 def test_missing_cuda_is_refused_from_the_command_line_without_a_traceback(
     run_bench: Callable, tmp_path: Path
 ) -> None:
