@@ -191,8 +191,13 @@ class Objective:
             raise ValueError(f"unknown objective {self.name!r}; choose one of {OBJECTIVES}")
         if self.ig_estimator not in IG_ESTIMATORS:
             raise ValueError(f"unknown ig_estimator {self.ig_estimator!r}; choose one of {IG_ESTIMATORS}")
-        if not self.preferred_reward_std > 0:
-            raise ValueError(f"preferred_reward_std must be > 0, got {self.preferred_reward_std}")
+        if not 0 < self.preferred_reward_std < math.inf:
+            raise ValueError(f"preferred_reward_std must be finite and > 0, got {self.preferred_reward_std}")
+        if self.preferred_reward is not None and not math.isfinite(self.preferred_reward):
+            raise ValueError(
+                f"preferred_reward must be finite or None, got {self.preferred_reward} (every score would be "
+                "NaN)"
+            )
         if not (math.isfinite(self.ig_variance_floor) and self.ig_variance_floor >= 0):
             raise ValueError(f"ig_variance_floor must be finite and >= 0, got {self.ig_variance_floor}")
         for name in ("info_weight", "extrinsic_weight"):
@@ -223,7 +228,7 @@ class Objective:
             None when :attr:`uses_members` is False.
         :param logvar: (E, M, S) member log-variances, or None likewise.
         :param generator: random generator for the ``knn`` estimator.
-        :return: extrinsic value (M,) and epistemic value (M,).
+        :return: extrinsic value (M,), float64, and epistemic value (M,) in ``reward_mean``'s dtype.
         """
         epistemic = (
             self.epistemic_value(mean, logvar, generator) if self.uses_members else th.zeros_like(reward_mean)
@@ -231,14 +236,19 @@ class Objective:
         return self.extrinsic_value(reward_mean), epistemic
 
     def extrinsic_value(self, reward_mean: th.Tensor) -> th.Tensor:
-        """Unweighted extrinsic value (M,) of one imagined step from the mean reward (M,)."""
+        """Unweighted extrinsic value (M,), float64, of one imagined step from the mean reward (M,).
+
+        In float64: the squared distance to the preference overflows float32 for rewards beyond ~1e19, which
+        would score every candidate -inf and leave the plan arbitrary.
+        """
+        reward64 = reward_mean.double()
         if self.name == "info":
-            return th.zeros_like(reward_mean)
+            return th.zeros_like(reward64)
         if self.name in ("feef", "efe") and self.preferred_reward is not None:
             if self.name == "feef":
-                return -feef_extrinsic_kl(reward_mean, self.preferred_reward, self.preferred_reward_std)
-            return efe_log_preference(reward_mean, self.preferred_reward, self.preferred_reward_std)
-        return reward_mean
+                return -feef_extrinsic_kl(reward64, self.preferred_reward, self.preferred_reward_std)
+            return efe_log_preference(reward64, self.preferred_reward, self.preferred_reward_std)
+        return reward64
 
     def epistemic_value(
         self, mean: th.Tensor, logvar: th.Tensor, generator: th.Generator | None = None

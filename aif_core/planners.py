@@ -214,7 +214,8 @@ class SequencePlanner:
                 best_index = scores.topk(self.n_kept, dim=1).indices
                 kept = samples.gather(1, best_index[..., None, None].expand(-1, -1, *samples.shape[2:]))
             best = scores.max(dim=1).values
-            w = self._weights(noise, std, scores)[..., None, None]
+            # Scores may be float64 (extreme rewards); q stays in the candidates' dtype.
+            w = self._weights(noise, std, scores).to(samples.dtype)[..., None, None]
             # A convex combination of feasible actions, up to rounding: clamp so the bounds hold exactly.
             new_mean = (w * samples).sum(1).clamp_(-1.0, 1.0)
             new_std = ((w * (samples - new_mean[:, None]).square()).sum(1)).sqrt().clamp_min(self.min_std)

@@ -37,7 +37,11 @@ ValueFn = Callable[[th.Tensor], th.Tensor]
 
 @dataclass
 class SequenceScores:
-    """Scores of candidate sequences, each (B, N): the total and its unweighted parts, particle-averaged."""
+    """Scores of candidate sequences, each (B, N): the total and its unweighted parts, particle-averaged.
+
+    ``score`` and ``extrinsic`` are float64 (the extrinsic sum of rewards of any size stays finite);
+    ``epistemic`` keeps the states' dtype.
+    """
 
     score: th.Tensor
     extrinsic: th.Tensor
@@ -157,8 +161,9 @@ def _score_mixture(
     n_batch, n_cand, horizon, action_dim = actions.shape
     shape = (n_batch, n_cand, n_particles)
     x = states[:, None, None, :].expand(*shape, -1).reshape(-1, states.shape[-1])
-    extrinsic = th.zeros(x.shape[0], device=x.device, dtype=x.dtype)
-    epistemic = th.zeros_like(extrinsic)
+    # The extrinsic sum is float64, like the step values: extreme rewards must not overflow the score.
+    extrinsic = th.zeros(x.shape[0], device=x.device, dtype=th.float64)
+    epistemic = th.zeros(x.shape[0], device=x.device, dtype=x.dtype)
     for t in range(horizon):
         a = actions[:, :, None, t, :].expand(*shape, action_dim).reshape(-1, action_dim)
         x, ext, epi = imagine_step(ensemble, reward_fn, objective, x, a, generator)
@@ -188,7 +193,7 @@ def _score_member_fixed(
     # Particles laid out (E, B, N, k): member e's particles form batch e of every batched matmul.
     shape = (n_members, n_batch, n_cand, n_particles // n_members)
     x = states[None, :, None, None, :].expand(*shape, state_dim).reshape(n_members, -1, state_dim)
-    extrinsic = th.zeros(x.shape[:2], device=x.device, dtype=x.dtype)
+    extrinsic = th.zeros(x.shape[:2], device=x.device, dtype=th.float64)  # as in the mixture path
     epistemic = th.zeros(n_batch, n_cand, device=x.device, dtype=x.dtype)
     probe = None
     if objective.uses_members:

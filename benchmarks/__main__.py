@@ -13,6 +13,7 @@ from pathlib import Path
 from benchmarks import progress, store
 from benchmarks.algorithms import ALGORITHMS
 from benchmarks.jobs import Job
+from benchmarks.machine import device_problem
 from benchmarks.profiles import PROFILES
 from benchmarks.report import available, write_claims, write_report
 from benchmarks.runners import make_runner
@@ -114,6 +115,8 @@ def select_jobs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> li
     profile = args.profile or suite.default_profile
     if profile not in PROFILES:
         parser.error(f"unknown profile {profile!r}; known profiles: {', '.join(PROFILES)}")
+    if args.seeds is not None and any(seed < 0 for seed in args.seeds):
+        parser.error(f"--seeds must be integers >= 0, got {' '.join(map(str, args.seeds))}")
     check("task", args.task, TASKS, suite.tasks)
     check("algorithm", args.algorithm, ALGORITHMS, suite.algorithms)
     jobs = suite.jobs(profile, args.task, args.algorithm, args.seeds)
@@ -187,6 +190,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "quick":
         args.suite, args.task, args.algorithm, args.seeds = "quick", None, None, None
     jobs = select_jobs(parser, args)
+    problem = device_problem(args.device) if args.device is not None else None
+    if problem is not None:
+        parser.error(problem)
     if SUITES[args.suite].kind == "throughput":
         from benchmarks.throughput_suite import run_throughput
 

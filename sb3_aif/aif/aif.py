@@ -16,9 +16,11 @@ from aif_core import Objective, RewardFn
 from sb3_aif.aif.policies import AIFPolicy, MlpPolicy
 from sb3_aif.common.acting import PlannedActing
 from sb3_aif.common.construction import (
+    check_arguments,
     check_policy_kwargs,
     check_replay_buffer_class,
     resolve_policy_and_env,
+    warn_endless_episodes,
 )
 
 SelfAIF = TypeVar("SelfAIF", bound="AIF")
@@ -182,6 +184,17 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
             objective, info_weight, extrinsic_weight, preferred_reward, preferred_reward_std, ig_estimator,
             ig_variance_floor,
         )  # fmt: skip
+        check_arguments(
+            self.objective_config,
+            ensemble_size,
+            n_epochs,
+            holdout_ratio,
+            counts=dict(buffer_size=buffer_size, batch_size=batch_size),
+            learning_rates=dict(learning_rate=learning_rate),
+            train_freqs=dict(train_freq=train_freq),
+            patience=patience,
+            n_elites=n_elites,
+        )
         super().__init__(
             policy,
             env,
@@ -204,6 +217,9 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
             seed=seed,
             sde_support=False,
         )
+        warn_endless_episodes(
+            type(self).__name__, self.env, "train_freq", train_freq, "learn() never returns"
+        )
         self.ensemble_size = ensemble_size
         self.horizon = horizon
         self.n_candidates = n_candidates
@@ -217,12 +233,8 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         self.n_epochs = n_epochs
         self.holdout_ratio = holdout_ratio
         self.cold_start = cold_start
-        if patience is not None and holdout_ratio == 0:
-            raise ValueError("patience needs a held-out split: set holdout_ratio > 0")
         self.patience = patience
         self.reward_next_state = reward_next_state
-        if n_elites is not None and holdout_ratio == 0:
-            raise ValueError("n_elites are chosen on held-out data: set holdout_ratio > 0")
         self.n_elites = n_elites
         self.reward_fn = reward_fn
         #: Number of model fits so far; actions are random until the first.
