@@ -28,6 +28,7 @@ import torch as th
 from aif_core.ensemble import GaussianEnsemble
 from aif_core.objectives import Objective
 from aif_core.reward import RewardFn
+from aif_core.validation import check_int
 
 PROPAGATIONS = ("mixture", "ts", "mean")
 
@@ -94,8 +95,7 @@ def check_propagation(propagation: str, n_particles: int, n_members: int) -> Non
     E."""
     if propagation not in PROPAGATIONS:
         raise ValueError(f"unknown propagation {propagation!r}; choose one of {PROPAGATIONS}")
-    if n_particles < 1:
-        raise ValueError(f"n_particles must be >= 1, got {n_particles}")
+    check_int("n_particles", n_particles)
     if propagation != "mixture" and n_particles % n_members != 0:
         raise ValueError(
             f"propagation={propagation!r} deals the particles to the members in equal shares: n_particles "

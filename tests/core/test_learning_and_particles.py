@@ -104,7 +104,7 @@ def test_member_fixed_particles_average_each_members_trajectory(propagation, n_p
     tau = th.arange(3.0)
     per_member = states[:, None, 0:1] + drifts[:, 0].view(1, 3, 1) * tau  # (B, E, H)
     expected = per_member.sum(-1).mean(-1, keepdim=True) + actions[..., 0].sum(-1)
-    th.testing.assert_close(scores.score, expected, atol=1e-4, rtol=0)
+    th.testing.assert_close(scores.score, expected.double(), atol=1e-4, rtol=0)
 
 
 def test_mixture_particles_resample_the_member_every_step():
@@ -170,7 +170,7 @@ def test_discount_and_terminal_value(propagation):
         terminal_value=lambda s: th.full(s.shape[:1], value),
     )
     expected = c * sum(gamma**t for t in range(horizon)) + gamma**horizon * value
-    th.testing.assert_close(scores.score, th.full((2, 3), expected))
+    th.testing.assert_close(scores.score, th.full((2, 3), expected, dtype=th.float64))
 
 
 def test_member_fixed_propagation_needs_a_multiple_of_the_ensemble():
@@ -180,7 +180,7 @@ def test_member_fixed_propagation_needs_a_multiple_of_the_ensemble():
         check_propagation("ts", 3, 5)
     with pytest.raises(ValueError, match="unknown propagation"):
         check_propagation("particles", 5, 5)
-    with pytest.raises(ValueError, match="n_particles must be >= 1"):
+    with pytest.raises(ValueError, match="n_particles must be an integer >= 1"):
         check_propagation("mixture", 0, 5)
 
 

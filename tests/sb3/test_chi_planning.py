@@ -282,7 +282,7 @@ def test_terminal_value_is_the_critic_at_the_imagined_final_state():
     with th.no_grad():
         q = th.cat(policy.critic(final[0], policy.actor(final[0], deterministic=True)), dim=1)
     expected = 0.9**policy.planner.horizon * q.min(dim=1).values
-    th.testing.assert_close(scores.score[0], expected, atol=1e-4, rtol=1e-4)
+    th.testing.assert_close(scores.score[0], expected.double(), atol=1e-4, rtol=1e-4)
     with th.no_grad():
         th.testing.assert_close(policy.value(final[0]), q.min(dim=1).values)
 
