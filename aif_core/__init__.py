@@ -3,6 +3,7 @@
 Both adapters, :mod:`sb3_aif` and :mod:`torchrl_aif`, use these pieces; neither re-derives a formula.
 """
 
+from aif_core import discrete
 from aif_core.ensemble import EnsembleLinear, GaussianEnsemble, Normalizer
 from aif_core.objectives import (
     IG_ESTIMATORS,
@@ -32,6 +33,7 @@ __all__ = [
     "IG_ESTIMATORS",
     "OBJECTIVES",
     "UPDATES",
+    "discrete",
     "EnsembleLinear",
     "FitResult",
     "GaussianEnsemble",

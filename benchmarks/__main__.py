@@ -186,6 +186,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return report(args.results_dir, args.suite, args.profile)
     if args.command == "quick":
         args.suite, args.task, args.algorithm, args.seeds = "quick", None, None, None
+    if SUITES.get(args.suite) is not None and SUITES[args.suite].kind == "batched":
+        from benchmarks.ch4 import run_suite
+
+        return run_suite(args.profile or SUITES[args.suite].default_profile, args.results_dir, args.seeds)
     jobs = select_jobs(parser, args)
     if SUITES[args.suite].kind == "throughput":
         from benchmarks.throughput_suite import run_throughput

@@ -19,8 +19,9 @@ class Suite:
     :param seeds: seeds of every (task, algorithm) pair.
     :param default_profile: profile used when none is given.
     :param task_algorithms: task -> the algorithms that run on it, where not all of ``algorithms`` do.
-    :param kind: ``"jobs"`` (one results file per task x algorithm x seed) or ``"throughput"`` (the
-        measurements of :mod:`benchmarks.throughput_suite`, one results file per profile).
+    :param kind: ``"jobs"`` (one results file per task x algorithm x seed), ``"throughput"`` (the
+        measurements of :mod:`benchmarks.throughput_suite`, one results file per profile) or ``"batched"``
+        (:mod:`benchmarks.ch4`: all agents as one tensor program, one ``results.json`` per profile).
     """
 
     name: str
@@ -97,6 +98,15 @@ SUITES: dict[str, Suite] = {
             algorithms=("aif", "chi", "sac"),
             seeds=(0,),
             kind="throughput",
+        ),
+        Suite(
+            "ch4",
+            "thesis ch. 4: discrete active inference on chemotaxis, 300 agents x 4 strategies as one tensor "
+            "program (writes results/ch4/<profile>/results.json; claims 8-13)",
+            tasks=(),
+            algorithms=("efe", "instrumental", "epistemic", "random"),
+            seeds=(0,),
+            kind="batched",
         ),
     )
 }

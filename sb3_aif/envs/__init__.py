@@ -1,10 +1,12 @@
-"""Task environments of the thesis (sparse Mountain Car, Half-Cheetah run/flip, point mass with wall).
+"""Task environments of the thesis (sparse Mountain Car, Half-Cheetah run/flip, point mass with wall,
+chemotaxis).
 
 The Half-Cheetah names import MuJoCo (the ``mujoco`` extra), so they load on first use only.
 """
 
 from typing import Any
 
+from sb3_aif.envs.chemotaxis import Chemotaxis, make_chemotaxis
 from sb3_aif.envs.mountain_car import SparseMountainCar, make_sparse_mountain_car
 from sb3_aif.envs.point_mass import PointMassWall, make_point_mass_wall
 from sb3_aif.envs.registration import ENV_ENTRY_POINTS, register_envs
@@ -24,9 +26,11 @@ def __getattr__(name: str) -> Any:
 __all__ = [
     "ENV_ENTRY_POINTS",
     "ActionRepeat",
+    "Chemotaxis",
     "HalfCheetahFlip",
     "PointMassWall",
     "SparseMountainCar",
+    "make_chemotaxis",
     "make_half_cheetah_flip",
     "make_half_cheetah_run",
     "make_point_mass_wall",

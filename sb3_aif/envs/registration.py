@@ -11,6 +11,7 @@ ENV_ENTRY_POINTS: dict[str, str] = {
     "sb3_aif/HalfCheetahFlip-v0": "sb3_aif.envs.half_cheetah:make_half_cheetah_flip",
     "sb3_aif/HalfCheetahRun-v0": "sb3_aif.envs.half_cheetah:make_half_cheetah_run",
     "sb3_aif/PointMassWall-v0": "sb3_aif.envs.point_mass:make_point_mass_wall",
+    "sb3_aif/Chemotaxis-v0": "sb3_aif.envs.chemotaxis:make_chemotaxis",
 }
 
 
