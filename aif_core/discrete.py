@@ -87,8 +87,24 @@ def transition_log_prior(b: th.Tensor, belief: th.Tensor, action: th.Tensor) -> 
     :param action: previous actions (N,).
     :return: log prior over the current state (N, S).
     """
-    log_b = dirichlet_expected_log(b[th.arange(action.shape[0]), action])
-    return th.einsum("nij,nj->ni", log_b, belief)
+    cols = (belief.sum(0) > 0).nonzero().squeeze(-1)  # states with belief mass (one when one-hot)
+    log_b = dirichlet_expected_log(b[th.arange(action.shape[0]), action][..., cols])
+    return th.einsum("nij,nj->ni", log_b, belief[:, cols])
+
+
+def transition_increment(
+    belief: th.Tensor, prev_belief: th.Tensor, lr: float | th.Tensor, b_taken: th.Tensor
+) -> th.Tensor:
+    """The summand of eq. 4.9, xi * phi_{s_t} phi_{s_{t-1}}^T, zero on pruned entries (b = 0).
+
+    :param belief: current beliefs (N, S).
+    :param prev_belief: previous beliefs (N, S).
+    :param lr: learning rate xi, a float or an (N,) tensor (0 freezes an agent).
+    :param b_taken: the concentrations b^{u_{t-1}} of the actions taken (N, S, S).
+    :return: (N, S, S) increments.
+    """
+    lr = th.as_tensor(lr, dtype=belief.dtype, device=belief.device).expand(belief.shape[0])
+    return belief[:, :, None] * prev_belief[:, None, :] * lr[:, None, None] * (b_taken > 0)
 
 
 def update_transitions(
@@ -104,26 +120,25 @@ def update_transitions(
     :param lr: learning rate xi (thesis: 0.001), a float or an (N,) tensor (0 freezes an agent).
     :return: the updated concentrations (a new tensor).
     """
-    lr = th.as_tensor(lr, dtype=b.dtype, device=b.device).expand(action.shape[0])
-    outer = belief[:, :, None] * prev_belief[:, None, :] * lr[:, None, None]
-    onehot = th.nn.functional.one_hot(action, b.shape[1]).to(b.dtype)
-    return b + (onehot[:, :, None, None] * outer[:, None]) * (b > 0)
+    idx = (th.arange(action.shape[0], device=b.device), action)
+    return b.index_put(idx, transition_increment(belief, prev_belief, lr, b[idx]), accumulate=True)
 
 
-def update_likelihood(
-    a: th.Tensor, belief: th.Tensor, observation: th.Tensor, lr: float | th.Tensor
+def likelihood_increment(
+    belief: th.Tensor, observation: th.Tensor, lr: float | th.Tensor, a: th.Tensor
 ) -> th.Tensor:
-    """Dirichlet learning of the likelihood: a += xi * o_t phi_{s_t}^T (the analogue of eq. 4.9 for A).
+    """Dirichlet learning of the likelihood (eq. 4.9 for A): the increment xi * o_t phi_{s_t}^T,
+    zero on pruned entries.
 
-    :param a: likelihood concentrations (N, O, S).
     :param belief: current beliefs (N, S).
     :param observation: observation indices (N,).
     :param lr: learning rate, a float or an (N,) tensor.
-    :return: the updated concentrations.
+    :param a: likelihood concentrations (N, O, S) or (O, S).
+    :return: (N, O, S) increments.
     """
-    lr = th.as_tensor(lr, dtype=a.dtype, device=a.device).expand(observation.shape[0])
-    onehot = th.nn.functional.one_hot(observation, a.shape[1]).to(a.dtype)
-    return a + onehot[:, :, None] * belief[:, None, :] * lr[:, None, None] * (a > 0)
+    lr = th.as_tensor(lr, dtype=belief.dtype, device=belief.device).expand(observation.shape[0])
+    onehot = th.nn.functional.one_hot(observation, a.shape[-2]).to(belief.dtype)
+    return onehot[:, :, None] * belief[:, None, :] * lr[:, None, None] * (a > 0)
 
 
 def enumerate_policies(n_actions: int, policy_len: int) -> th.Tensor:
@@ -171,24 +186,37 @@ def efe_terms(
     :param a: likelihood concentrations (N, O, S) when the likelihood is learned, else None.
     :return: the :class:`EFETerms`.
     """
-    n, n_pol = belief.shape[0], policies.shape[0]
-    trans, w_b = dirichlet_mean(b), novelty_weights(b)
+    n = belief.shape[0]
     lik = likelihood.expand(n, *likelihood.shape[-2:])
     w_a = None if a is None else novelty_weights(a)
     rho = log_preferences.expand(n, log_preferences.shape[-1])
-    s = belief[:, None, :].expand(n, n_pol, belief.shape[-1])
-    instrumental = belief.new_zeros(n, n_pol)
-    novelty = belief.new_zeros(n, n_pol)
-    for u in policies.T:  # (P,) actions at step tau
-        t_u, w_u = trans[:, u], w_b[:, u]  # (N, P, S, S)
-        s_next = th.einsum("npij,npj->npi", t_u, s)
-        novelty = novelty + th.einsum("npi,npij,npj->np", s_next, w_u, s)
-        o_next = th.einsum("noi,npi->npo", lik, s_next)
-        instrumental = instrumental + th.einsum("npo,no->np", o_next, rho)
+    # Policies sharing a prefix share its predictions: roll the unique prefixes of each length, one
+    # batched matrix product per action, instead of gathering a transition matrix per policy.
+    s = belief[:, None, :]  # (N, K, S) for the K unique prefixes so far (one: the empty prefix)
+    instrumental = novelty = belief.new_zeros(n, 1)
+    inverse = th.zeros(policies.shape[0], dtype=th.long, device=policies.device)
+    for tau in range(policies.shape[1]):
+        prefixes, new_inverse = th.unique(policies[:, : tau + 1], dim=0, return_inverse=True)
+        parent = th.zeros(prefixes.shape[0], dtype=th.long, device=policies.device)
+        parent[new_inverse] = inverse  # each prefix's parent prefix
+        # Only the columns of states with belief mass matter (one for a one-hot belief and one step).
+        cols = (s.sum((0, 1)) > 0).nonzero().squeeze(-1)
+        b_cols = b[..., cols]
+        trans, w_b = dirichlet_mean(b_cols), novelty_weights(b_cols)  # (N, U, S, C)
+        s_next = belief.new_zeros(n, prefixes.shape[0], belief.shape[-1])
+        nov = belief.new_zeros(n, prefixes.shape[0])
+        for u in prefixes[:, -1].unique().tolist():
+            k = prefixes[:, -1] == u
+            prev = s[:, parent[k]][..., cols]  # (N, k, C)
+            s_next[:, k] = th.einsum("nij,nkj->nki", trans[:, u], prev)
+            nov[:, k] = (s_next[:, k] * th.einsum("nij,nkj->nki", w_b[:, u], prev)).sum(-1)
+        o_next = th.einsum("noi,nki->nko", lik, s_next)
         if w_a is not None:
-            novelty = novelty + th.einsum("npo,noi,npi->np", o_next, w_a, s_next)
-        s = s_next
-    return EFETerms(instrumental, novelty)
+            nov = nov + (o_next * th.einsum("noi,nki->nko", w_a, s_next)).sum(-1)
+        instrumental = instrumental[:, parent] + th.einsum("nko,no->nk", o_next, rho)
+        novelty = novelty[:, parent] + nov
+        s, inverse = s_next, new_inverse
+    return EFETerms(instrumental[:, inverse], novelty[:, inverse])
 
 
 def strategy_weights(strategy: str, delta: float) -> tuple[float, float]:

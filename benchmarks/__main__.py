@@ -189,7 +189,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if SUITES.get(args.suite) is not None and SUITES[args.suite].kind == "batched":
         from benchmarks.ch4 import run_suite
 
-        return run_suite(args.profile or SUITES[args.suite].default_profile, args.results_dir, args.seeds)
+        profile = args.profile or SUITES[args.suite].default_profile
+        return run_suite(profile, args.results_dir, args.seeds, args.task)
     jobs = select_jobs(parser, args)
     if SUITES[args.suite].kind == "throughput":
         from benchmarks.throughput_suite import run_throughput

@@ -309,27 +309,42 @@ def _transitions(run: dict[str, Any], strategies: list[str]) -> dict[str, Any]:
 PROFILE_AGENTS = {"cpu": 300, "thesis": 300, "test": 8}
 
 
-def run_suite(profile: str, results_dir: Path, seeds: list[int] | None = None) -> int:
-    """``python -m benchmarks run --suite ch4``: run the experiments of ``profile`` (seed 0 by default)
-    into ``<results>/ch4/<profile>/results.json``; returns the exit status."""
+def run_suite(
+    profile: str, results_dir: Path, seeds: list[int] | None = None, parts: list[str] | None = None
+) -> int:
+    """``python -m benchmarks run --suite ch4 [--task chemotaxis|toy_text]``: the chemotaxis experiments
+    (seed 0 by default) into ``<results>/ch4/<profile>/results.json`` and the toy-text comparison of
+    :mod:`benchmarks.toy_text` (seeds 0-2) into ``toy_text.json``; returns the exit status."""
     if profile not in PROFILE_AGENTS:
         print(f"the ch4 suite has profiles {', '.join(PROFILE_AGENTS)}, not {profile!r}")
         return 2
+    unknown = sorted(set(parts or ()) - {"chemotaxis", "toy_text"})
+    if unknown:
+        print(f"the ch4 suite has the parts chemotaxis and toy_text, not {', '.join(unknown)}")
+        return 2
     small = profile == "test"
-    cfg = Ch4Config(
-        n_agents=PROFILE_AGENTS[profile],
-        seed=(seeds or [0])[0],
-        learn_steps=200 if small else Ch4Config.learn_steps,
-        durations=(0, 100, 200) if small else Ch4Config.durations,
-        test_steps=100 if small else Ch4Config.test_steps,
-        transitions_steps=100 if small else Ch4Config.transitions_steps,
-        accuracy_start=20 if small else Ch4Config.accuracy_start,
-        accuracy_steps=100 if small else Ch4Config.accuracy_steps,
-        bmr_prior_step=50 if small else Ch4Config.bmr_prior_step,
-        recovery_steps=100 if small else Ch4Config.recovery_steps,
-        true_model_agents=50 if small else Ch4Config.true_model_agents,
-    )
     out = Path(results_dir) / "ch4" / profile
-    res = run_ch4(cfg, out)
-    print(f"wrote {out / 'results.json'} in {res['wall_seconds']:.1f}s", flush=True)
+    if parts is None or "chemotaxis" in parts:
+        cfg = Ch4Config(
+            n_agents=PROFILE_AGENTS[profile],
+            seed=(seeds or [0])[0],
+            learn_steps=200 if small else Ch4Config.learn_steps,
+            durations=(0, 100, 200) if small else Ch4Config.durations,
+            test_steps=100 if small else Ch4Config.test_steps,
+            transitions_steps=100 if small else Ch4Config.transitions_steps,
+            accuracy_start=20 if small else Ch4Config.accuracy_start,
+            accuracy_steps=100 if small else Ch4Config.accuracy_steps,
+            bmr_prior_step=50 if small else Ch4Config.bmr_prior_step,
+            recovery_steps=100 if small else Ch4Config.recovery_steps,
+            true_model_agents=50 if small else Ch4Config.true_model_agents,
+        )
+        res = run_ch4(cfg, out)
+        print(f"wrote {out / 'results.json'} in {res['wall_seconds']:.1f}s", flush=True)
+    if parts is None or "toy_text" in parts:
+        from benchmarks.toy_text import run_toy_text
+
+        run_toy_text(
+            out, steps=300 if small else 20_000, seeds=tuple(seeds or ((0,) if small else (0, 1, 2)))
+        )
+        print(f"wrote {out / 'toy_text.json'}", flush=True)
     return 0

@@ -251,6 +251,13 @@ def write_report(results_dir: Path, profile: str) -> tuple[Path, Path, str]:
         for v in verdicts(results_dir, profile)
     ]
     lines += ["", f"![figures]({FIGURE_NAME})", ""]
+    toy = out / "toy_text.json"
+    if toy.exists():
+        from benchmarks.toy_text import __doc__ as toy_doc
+        from benchmarks.toy_text import markdown
+
+        lines += ["## DiscreteAIF vs DQN and PPO on toy-text tasks", "", " ".join(toy_doc.split()), ""]
+        lines += [markdown(json.loads(toy.read_text()))]
     text = "\n".join(lines)
     (out / REPORT_NAME).write_text(text)
     plot(res, out / FIGURE_NAME)

@@ -70,6 +70,9 @@ class DiscreteAIF(BaseAlgorithm):
     :param random_prior: initial concentrations uniform in (0, prior_concentration), as in the thesis.
     :param log_preferences: rho = ln P(o) over observations, or None to learn it as the mean reward on
         arriving at each observation (instrumental value is then the expected reward).
+    :param absorbing_terminals: on termination (not truncation) also learn that the terminal observation is
+        absorbing under every action, as in an MDP, so that its transitions are not forever novel (without
+        it, unvisitable exits from goals and holes keep an epistemic value that attracts the agent).
     :param discretizer: ``fn(observation) -> int`` for non-Discrete observations (with ``n_observations``).
     :param n_observations: number of discrete observations when a discretizer is given.
     :param stats_window_size: episodes averaged in the rollout logs.
@@ -98,6 +101,7 @@ class DiscreteAIF(BaseAlgorithm):
         prior_concentration: float = 1.0,
         random_prior: bool = False,
         log_preferences: np.ndarray | None = None,
+        absorbing_terminals: bool = True,
         discretizer: Discretizer | None = None,
         n_observations: int | None = None,
         stats_window_size: int = 100,
@@ -138,6 +142,7 @@ class DiscreteAIF(BaseAlgorithm):
         self.n_states, self.likelihood = n_states, likelihood
         self.prior_concentration, self.random_prior = prior_concentration, random_prior
         self.log_preferences, self.discretizer = log_preferences, discretizer
+        self.absorbing_terminals = absorbing_terminals
         self.n_observations = n_observations
         self._beliefs: th.Tensor | None = None
         if _init_setup_model:
@@ -217,6 +222,9 @@ class DiscreteAIF(BaseAlgorithm):
                 policy.learn_step(
                     belief, self._beliefs, actions, arrived_idx, reward, lr, th.ones_like(reward).bool()
                 )
+                if self.absorbing_terminals:
+                    ended = [d and not i.get("TimeLimit.truncated", False) for d, i in zip(dones, infos)]
+                    policy.learn_absorbing(belief, lr, th.as_tensor(ended, dtype=th.bool))
                 new_idx = policy.observation_index(new_obs)
                 done = th.as_tensor(dones, dtype=th.bool)
                 self._beliefs = th.where(done[:, None], policy.infer(new_idx, None, None), belief)

@@ -17,11 +17,11 @@ from aif_core.discrete import (
     efe_terms,
     enumerate_policies,
     infer_states,
+    likelihood_increment,
     select_actions,
     strategy_weights,
+    transition_increment,
     transition_log_prior,
-    update_likelihood,
-    update_transitions,
 )
 
 #: ``discretizer(observation) -> int`` in [0, n_observations) for one (non-vectorised) observation.
@@ -95,6 +95,7 @@ class DiscreteAIFPolicy(BasePolicy):
                     f"likelihood must be ({n_observations}, {n_states}) with columns summing to 1"
                 )
             self.register_buffer("a", th.as_tensor(lik))
+            self.register_buffer("log_a", self.a.log())  # fixed: computed once
         self.learn_preferences = log_preferences is None
         rho = th.zeros(n_observations, dtype=th.float64)
         if log_preferences is not None:
@@ -111,7 +112,7 @@ class DiscreteAIFPolicy(BasePolicy):
 
     def log_likelihood(self) -> th.Tensor:
         """ln P(o | s), or E[ln A] under the learned Dirichlet (eq. 4.8)."""
-        return dirichlet_expected_log(self.a) if self.learn_likelihood else self.a.log()
+        return dirichlet_expected_log(self.a) if self.learn_likelihood else self.log_a
 
     def log_preferences(self) -> th.Tensor:
         """rho: given, or the mean reward on arriving at each observation (0 where none was seen yet)."""
@@ -150,15 +151,28 @@ class DiscreteAIFPolicy(BasePolicy):
 
         :param mask: (N,) bool, envs whose transition counts (False after a reset: no transition).
         """
-        n, weight = belief.shape[0], lr * mask.to(th.float64)
-        b = self.b.expand(n, *self.b.shape)
-        self.b += (update_transitions(b, belief, prev_belief, action, weight) - b).sum(0)
+        weight = lr * mask.to(th.float64)
+        self.b.index_put_((action,), transition_increment(belief, prev_belief, weight, self.b[action]), True)
         if self.learn_likelihood:
-            a = self.a.expand(n, *self.a.shape)
-            self.a += (update_likelihood(a, belief, obs, weight) - a).sum(0)
+            self.a += likelihood_increment(belief, obs, weight, self.a).sum(0)
         if self.learn_preferences:
             self.reward_sum.index_add_(0, obs[mask], reward[mask].to(th.float64))
             self.reward_count.index_add_(0, obs[mask], th.ones_like(reward[mask], dtype=th.float64))
+
+    def learn_absorbing(self, belief: th.Tensor, lr: float, mask: th.Tensor) -> None:
+        """Learn s -> s under every action for the envs in ``mask`` (a terminal observation is absorbing).
+
+        :param belief: beliefs about the terminal state (N, S).
+        :param lr: learning rate xi.
+        :param mask: (N,) bool, the envs whose episode terminated.
+        """
+        if not mask.any():
+            return
+        belief = belief[mask]
+        for u in range(self.b.shape[0]):
+            self.b[u] += transition_increment(
+                belief, belief, lr, self.b[u].expand(belief.shape[0], -1, -1)
+            ).sum(0)
 
     def action_probabilities(self, belief: th.Tensor) -> th.Tensor:
         """phi_u (N, U): softmax of -G over the enumerated policies, marginalised on the first action."""

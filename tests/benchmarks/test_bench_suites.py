@@ -39,7 +39,7 @@ def test_suite_jobs_follow_the_task_algorithms() -> None:
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["run", "--suite", "ch4"], "unknown suite 'ch4'"),
+        (["run", "--suite", "ch5"], "unknown suite 'ch5'"),
         (["run", "--suite", "ch3", "--task", "nope"], "unknown task 'nope'"),
         (["run", "--suite", "ch6", "--task", "cup_catch"], "not in suite 'ch6'"),
         (["run", "--suite", "ch3", "--algorithm", "nope"], "unknown algorithm 'nope'"),
