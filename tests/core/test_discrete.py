@@ -95,8 +95,8 @@ def test_efe_terms_match_an_independent_loop(policy_len: int) -> None:
 def test_one_step_efe_hand_worked() -> None:
     # b^run = [[3, 1], [1, 1]]: from s=0, E[theta] = (0.75, 0.25), W = (1/3 - 1/4, 1 - 1/4).
     b = th.tensor([[[[3.0, 1.0], [1.0, 1.0]], [[1.0, 1.0], [1.0, 1.0]]]], dtype=D)
-    terms = efe_terms(th.tensor([[1.0, 0.0]], dtype=D), b, th.eye(2, dtype=D), th.tensor([0.0, -16.0], dtype=D),
-                      enumerate_policies(2, 1))  # fmt: skip
+    belief, rho = th.tensor([[1.0, 0.0]], dtype=D), th.tensor([0.0, -16.0], dtype=D)
+    terms = efe_terms(belief, b, th.eye(2, dtype=D), rho, enumerate_policies(2, 1))
     assert terms.novelty[0, 0].item() == pytest.approx(0.75 * (1 / 3 - 1 / 4) + 0.25 * (1 - 1 / 4))
     assert terms.novelty[0, 1].item() == pytest.approx(0.5 * 0.5 + 0.5 * 0.5)
     assert terms.instrumental[0].tolist() == pytest.approx([-4.0, -8.0])

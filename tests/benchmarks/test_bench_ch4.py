@@ -1,0 +1,46 @@
+"""The ch4 suite end to end on the seconds-long ``test`` profile: run, report, claims 8-13."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch as th
+
+from benchmarks.ch4 import Ch4Config, learning_run, log_preferences, true_model
+
+
+def test_ch4_suite_runs_and_reports(run_bench: Callable, tmp_path: Path) -> None:
+    result = run_bench(
+        "run", "--suite", "ch4", "--profile", "test", "--task", "chemotaxis", "--results-dir", tmp_path
+    )
+    assert result.returncode == 0, result.stderr
+    res = json.loads((tmp_path / "ch4" / "test" / "results.json").read_text())
+    assert set(res["distance"]["200"]) == {"efe", "instrumental", "epistemic", "random"}
+    assert len(res["distance"]["200"]["efe"]) == 8 and res["speed"]["speedup"] > 1
+    shares = np.array(res["transitions"]["random"]["share"])
+    assert abs(shares.sum() - 100.0) < 1e-9
+    report = run_bench("report", "--suite", "ch4", "--results-dir", tmp_path)
+    assert report.returncode == 0, report.stderr
+    text = (tmp_path / "ch4" / "test" / "report.md").read_text()
+    assert "| efe |" in text and (tmp_path / "ch4" / "test" / "figures.png").stat().st_size > 10_000
+    claims = (tmp_path / "claims-test.md").read_text()
+    for n in range(8, 14):
+        assert f"| {n}. Ch. 4" in claims
+    bad = run_bench("run", "--suite", "ch4", "--profile", "test", "--task", "nope", "--results-dir", tmp_path)
+    assert bad.returncode == 2 and "chemotaxis and toy_text" in bad.stdout
+
+
+def test_true_model_and_random_agents_match_the_world() -> None:
+    # Tumbling draws a fresh orientation (P(pos) = 1/2 from either state); running keeps the gradient.
+    cfg = Ch4Config(
+        n_agents=50, learn_steps=300, true_model_agents=200, strategies=("random",), durations=(0,)
+    )
+    gen = th.Generator().manual_seed(0)
+    truth = true_model(cfg, gen)
+    assert th.allclose(truth[1], th.full((2, 2), 0.5, dtype=th.float64), atol=0.02)
+    assert truth[0, 0, 0] > 0.99 and truth[0, 1, 1] > 0.99
+    run = learning_run(cfg, log_preferences(16.0), truth, gen, full=False)
+    assert run["counts"].sum() == 50 * 299  # transitions of steps 2..300
