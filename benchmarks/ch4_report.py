@@ -169,7 +169,7 @@ def plot(res: dict[str, Any], path: Path) -> None:
     ax.set_xticks(
         np.arange(len(keys)) * 2 + 0.8, [_NAMES[k] for k in keys], rotation=45, ha="right", fontsize=7
     )
-    ax.set(ylabel="% of transitions", title="transitions, first 1000 steps (hatched: reversed preferences)")
+    ax.set(ylabel="% of transitions", title="transitions in 1000 steps (hatched: reversed prefs)")
     ax.legend(fontsize=8)
     ax = axes[1, 0]
     act, pas = _by(res, "active_error"), _by(res, "passive_error")
