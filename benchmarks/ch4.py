@@ -312,15 +312,17 @@ PROFILE_AGENTS = {"cpu": 300, "thesis": 300, "test": 8}
 def run_suite(
     profile: str, results_dir: Path, seeds: list[int] | None = None, parts: list[str] | None = None
 ) -> int:
-    """``python -m benchmarks run --suite ch4 [--task chemotaxis|toy_text]``: the chemotaxis experiments
-    (seed 0 by default) into ``<results>/ch4/<profile>/results.json`` and the toy-text comparison of
-    :mod:`benchmarks.toy_text` (seeds 0-2) into ``toy_text.json``; returns the exit status."""
+    """``python -m benchmarks run --suite ch4 [--task chemotaxis toy_text toy_text:taxi ...]``: the
+    chemotaxis experiments (seed 0 by default) into ``<results>/ch4/<profile>/results.json`` and the
+    toy-text comparison of :mod:`benchmarks.toy_text` (seeds 0-2) into ``toy_text-<task>.json``; returns the
+    exit status."""
     if profile not in PROFILE_AGENTS:
         print(f"the ch4 suite has profiles {', '.join(PROFILE_AGENTS)}, not {profile!r}")
         return 2
-    unknown = sorted(set(parts or ()) - {"chemotaxis", "toy_text"})
+    known = {"chemotaxis", "toy_text", "toy_text:frozenlake8x8", "toy_text:taxi"}
+    unknown = sorted(set(parts or ()) - known)
     if unknown:
-        print(f"the ch4 suite has the parts chemotaxis and toy_text, not {', '.join(unknown)}")
+        print(f"the ch4 suite has the parts chemotaxis and toy_text (or toy_text:<task>), not {unknown}")
         return 2
     small = profile == "test"
     out = Path(results_dir) / "ch4" / profile
@@ -340,11 +342,11 @@ def run_suite(
         )
         res = run_ch4(cfg, out)
         print(f"wrote {out / 'results.json'} in {res['wall_seconds']:.1f}s", flush=True)
-    if parts is None or "toy_text" in parts:
-        from benchmarks.toy_text import run_toy_text
+    toy = [p.removeprefix("toy_text:") for p in parts or ("toy_text",) if p.startswith("toy_text")]
+    if toy:
+        from benchmarks.toy_text import TASKS, run_toy_text
 
-        run_toy_text(
-            out, steps=300 if small else 20_000, seeds=tuple(seeds or ((0,) if small else (0, 1, 2)))
-        )
-        print(f"wrote {out / 'toy_text.json'}", flush=True)
+        tasks = tuple(t for t in TASKS if "toy_text" in toy or t in toy)
+        run_toy_text(out, tuple(seeds or ((0,) if small else (0, 1, 2))), 300 if small else None, tasks)
+        print(f"wrote {', '.join(f'toy_text-{t}.json' for t in tasks)} in {out}", flush=True)
     return 0

@@ -251,13 +251,17 @@ def write_report(results_dir: Path, profile: str) -> tuple[Path, Path, str]:
         for v in verdicts(results_dir, profile)
     ]
     lines += ["", f"![figures]({FIGURE_NAME})", ""]
-    toy = out / "toy_text.json"
-    if toy.exists():
-        from benchmarks.toy_text import __doc__ as toy_doc
-        from benchmarks.toy_text import markdown
+    from benchmarks import toy_text
 
-        lines += ["## DiscreteAIF vs DQN and PPO on toy-text tasks", "", " ".join(toy_doc.split()), ""]
-        lines += [markdown(json.loads(toy.read_text()))]
+    toy = toy_text.load(out)
+    if toy:
+        lines += [
+            "## DiscreteAIF vs DQN and PPO on toy-text tasks",
+            "",
+            " ".join(toy_text.__doc__.split()),
+            "",
+        ]
+        lines += [toy_text.markdown(toy)]
     text = "\n".join(lines)
     (out / REPORT_NAME).write_text(text)
     plot(res, out / FIGURE_NAME)

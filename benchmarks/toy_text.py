@@ -21,10 +21,11 @@ from stable_baselines3.common.monitor import Monitor
 
 from sb3_aif import DiscreteAIF
 
-#: task -> (gymnasium id, make kwargs, DiscreteAIF policy_len)
-TASKS: dict[str, tuple[str, dict[str, Any], int]] = {
-    "frozenlake8x8": ("FrozenLake-v1", {"map_name": "8x8"}, 3),
-    "taxi": ("Taxi-v4", {}, 1),
+#: task -> (gymnasium id, make kwargs, DiscreteAIF policy_len, env steps of the cpu profile). Taxi gets
+#: fewer steps because DiscreteAIF's dense 6 x 500 x 500 model costs ~15 ms per step here.
+TASKS: dict[str, tuple[str, dict[str, Any], int, int]] = {
+    "frozenlake8x8": ("FrozenLake-v1", {"map_name": "8x8"}, 3, 20_000),
+    "taxi": ("Taxi-v4", {}, 1, 10_000),
 }
 ALGORITHMS = ("discrete_aif", "dqn", "ppo")
 
@@ -51,7 +52,7 @@ def evaluate(model: Any, env: gym.Env, episodes: int, seed: int) -> float:
 
 def run_one(task: str, algorithm: str, seed: int, steps: int, eval_episodes: int) -> dict[str, Any]:
     """Learn ``steps`` env steps, then evaluate; returns the record of one run."""
-    env_id, kwargs, policy_len = TASKS[task]
+    env_id, kwargs, policy_len, _ = TASKS[task]
     env = Monitor(gym.make(env_id, **kwargs))
     model = _build(algorithm, env, policy_len, seed)
     start = time.perf_counter()
@@ -65,17 +66,37 @@ def run_one(task: str, algorithm: str, seed: int, steps: int, eval_episodes: int
     )  # fmt: skip
 
 
-def run_toy_text(out: Path, steps: int, seeds: tuple[int, ...], eval_episodes: int = 20) -> list[dict]:
-    """Every task x algorithm x seed into ``<out>/toy_text.json``."""
+def run_toy_text(
+    out: Path,
+    seeds: tuple[int, ...],
+    steps: int | None = None,
+    tasks: tuple[str, ...] = tuple(TASKS),
+    eval_episodes: int = 20,
+) -> list[dict]:
+    """Every task x algorithm x seed; each task into ``<out>/toy_text-<task>.json``.
+
+    :param out: the results folder.
+    :param seeds: seeds of every (task, algorithm).
+    :param steps: env steps of every run, or None for each task's own (:data:`TASKS`).
+    :param tasks: tasks to run.
+    :param eval_episodes: deterministic evaluation episodes after learning.
+    """
+    out.mkdir(parents=True, exist_ok=True)
     records = []
-    for task in TASKS:
+    for task in tasks:
+        mine = []
         for algorithm in ALGORITHMS:
             for seed in seeds:
-                records.append(run_one(task, algorithm, seed, steps, eval_episodes))
-                print(json.dumps(records[-1]), flush=True)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "toy_text.json").write_text(json.dumps(records, indent=1) + "\n")
+                mine.append(run_one(task, algorithm, seed, steps or TASKS[task][3], eval_episodes))
+                print(json.dumps(mine[-1]), flush=True)
+        (out / f"toy_text-{task}.json").write_text(json.dumps(mine, indent=1) + "\n")
+        records += mine
     return records
+
+
+def load(out: Path) -> list[dict]:
+    """Every record under ``out``."""
+    return [r for path in sorted(out.glob("toy_text-*.json")) for r in json.loads(path.read_text())]
 
 
 def _pm(records: list[dict], key: str) -> str:

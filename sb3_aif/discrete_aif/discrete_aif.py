@@ -18,6 +18,7 @@ from sb3_aif.discrete_aif.policies import DiscreteAIFPolicy, Discretizer
 
 SelfDiscreteAIF = TypeVar("SelfDiscreteAIF", bound="DiscreteAIF")
 
+#: The policy's arguments, all constructor arguments of DiscreteAIF (through policy_kwargs they would clash).
 _POLICY_ARGUMENTS = (
     "n_observations",
     "discretizer",
@@ -151,22 +152,11 @@ class DiscreteAIF(BaseAlgorithm):
     def _setup_model(self) -> None:
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
-        n_obs = self.n_observations if self.discretizer is not None else int(self.observation_space.n)
+        args = {name: getattr(self, name) for name in _POLICY_ARGUMENTS}
+        if self.discretizer is None:
+            args["n_observations"] = int(self.observation_space.n)
         self.policy = self.policy_class(
-            self.observation_space,
-            self.action_space,
-            n_observations=n_obs,
-            discretizer=self.discretizer,
-            strategy=self.strategy,
-            instrumental_weight=self.instrumental_weight,
-            policy_len=self.policy_len,
-            precision=self.precision,
-            n_states=self.n_states,
-            likelihood=self.likelihood,
-            prior_concentration=self.prior_concentration,
-            random_prior=self.random_prior,
-            log_preferences=self.log_preferences,
-            **self.policy_kwargs,
+            self.observation_space, self.action_space, **args, **self.policy_kwargs
         ).to(self.device)
 
     def _excluded_save_params(self) -> list[str]:

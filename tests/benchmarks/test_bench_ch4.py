@@ -36,7 +36,12 @@ def test_ch4_suite_runs_and_reports(run_bench: Callable, tmp_path: Path) -> None
 def test_true_model_and_random_agents_match_the_world() -> None:
     # Tumbling draws a fresh orientation (P(pos) = 1/2 from either state); running keeps the gradient.
     cfg = Ch4Config(
-        n_agents=50, learn_steps=300, true_model_agents=200, strategies=("random",), durations=(0,)
+        n_agents=50,
+        learn_steps=300,
+        transitions_steps=300,
+        true_model_agents=200,
+        strategies=("random",),
+        durations=(0,),
     )
     gen = th.Generator().manual_seed(0)
     truth = true_model(cfg, gen)
@@ -44,3 +49,12 @@ def test_true_model_and_random_agents_match_the_world() -> None:
     assert truth[0, 0, 0] > 0.99 and truth[0, 1, 1] > 0.99
     run = learning_run(cfg, log_preferences(16.0), truth, gen, full=False)
     assert run["counts"].sum() == 50 * 299  # transitions of steps 2..300
+
+
+def test_toy_text_runs_every_algorithm_at_equal_steps(tmp_path: Path) -> None:
+    from benchmarks.toy_text import ALGORITHMS, load, markdown, run_toy_text
+
+    records = run_toy_text(tmp_path, (0,), steps=150, tasks=("frozenlake8x8",), eval_episodes=2)
+    assert [r["algorithm"] for r in records] == list(ALGORITHMS) and {r["steps"] for r in records} == {150}
+    assert load(tmp_path) == records
+    assert "| frozenlake8x8 | discrete_aif | 150 | 1 |" in markdown(records)

@@ -62,15 +62,19 @@ def test_dirichlet_update_only_touches_the_action_taken() -> None:
     assert th.allclose(new[1, 0], 1 + 0.1 * th.tensor([[0.0, 0.0], [0.5, 0.5]], dtype=D))
 
 
-def _numpy_efe(belief, b, lik, rho, policy):
-    """An independent loop: roll the Dirichlet means, sum o.rho and s'.W.s per step."""
+def _numpy_efe(belief, b, lik, rho, policy, a=None):
+    """An independent loop: roll the Dirichlet means, sum o.rho and s'.W.s (and o.W_A.s') per step."""
     s, ins, nov = belief.copy(), 0.0, 0.0
     for u in policy:
         t = b[u] / b[u].sum(0, keepdims=True)
         w = 1 / b[u] - 1 / b[u].sum(0, keepdims=True)
         s_next = t @ s
         nov += sum(s_next[i] * w[i, j] * s[j] for i in range(2) for j in range(2))
-        ins += (lik @ s_next) @ rho
+        o = lik @ s_next
+        ins += o @ rho
+        if a is not None:
+            w_a = 1 / a - 1 / a.sum(0, keepdims=True)
+            nov += sum(o[i] * w_a[i, j] * s_next[j] for i in range(2) for j in range(2))
         s = s_next
     return ins, nov
 
@@ -88,6 +92,23 @@ def test_efe_terms_match_an_independent_loop(policy_len: int) -> None:
     for n in range(3):
         for p, pol in enumerate(policies.tolist()):
             ins, nov = _numpy_efe(belief[n].numpy(), b[n].numpy(), lik.numpy(), rho.numpy(), pol)
+            assert terms.instrumental[n, p].item() == pytest.approx(ins)
+            assert terms.novelty[n, p].item() == pytest.approx(nov)
+
+
+def test_learned_likelihood_adds_its_novelty() -> None:
+    gen = th.Generator().manual_seed(1)
+    b = th.rand(2, 2, 2, 2, generator=gen, dtype=D) + 0.2
+    a = th.rand(2, 2, 2, generator=gen, dtype=D) + 0.5
+    belief = th.tensor([[0.3, 0.7], [1.0, 0.0]], dtype=D)
+    rho = th.tensor([-1.0, 0.0], dtype=D)
+    policies = enumerate_policies(2, 2)
+    lik = a / a.sum(-2, keepdim=True)
+    terms = efe_terms(belief, b, lik, rho, policies, a=a)
+    for n in range(2):
+        for p, pol in enumerate(policies.tolist()):
+            args = (belief[n].numpy(), b[n].numpy(), lik[n].numpy(), rho.numpy(), pol, a[n].numpy())
+            ins, nov = _numpy_efe(*args)
             assert terms.instrumental[n, p].item() == pytest.approx(ins)
             assert terms.novelty[n, p].item() == pytest.approx(nov)
 
