@@ -25,6 +25,8 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 
+from sb3_aif.envs.wrappers import apply_episode_wrappers
+
 #: Indices of the observations and actions (the thesis' order {pos, neg} and {run, tumble}).
 POSITIVE, NEGATIVE = 0, 1
 RUN, TUMBLE = 0, 1
@@ -79,22 +81,21 @@ def start_states(
 
 class Chemotaxis(gym.Env):
     """One chemotaxis agent (thesis §4.3.1): ``Discrete(2)`` observations (0 positive, 1 negative gradient)
-    and actions (0 run, 1 tumble); reward = decrease in distance to the source.
+    and actions (0 run, 1 tumble); reward = decrease in distance to the source. No time limit of its own:
+    :func:`make_chemotaxis` adds it.
 
     :param start_distance: distance of the start from the source (thesis: 400).
-    :param episode_steps: steps per episode (thesis test phase: 1000); the env truncates itself.
     :param step: run length (thesis: 1).
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
 
-    def __init__(self, start_distance: float = 400.0, episode_steps: int = 1000, step: float = 1.0) -> None:
+    def __init__(self, start_distance: float = 400.0, step: float = 1.0) -> None:
         self.observation_space = spaces.Discrete(2)
         self.action_space = spaces.Discrete(2)
-        self.start_distance, self.episode_steps, self.step_size = start_distance, episode_steps, step
+        self.start_distance, self.step_size = start_distance, step
         self._position = th.zeros(1, 2, dtype=th.float64)
         self._heading = th.zeros(1, dtype=th.float64)
-        self._t = 0
 
     def _observation(self) -> int:
         return int(gradient_observation(self._position, self._heading)[0])
@@ -109,7 +110,6 @@ class Chemotaxis(gym.Env):
             [[math.cos(angle), math.sin(angle)]], dtype=th.float64
         )
         self._heading = th.tensor([heading], dtype=th.float64)
-        self._t = 0
         return self._observation(), {"distance": self._distance()}
 
     def step(self, action: int | np.integer) -> tuple[int, float, bool, bool, dict]:
@@ -120,18 +120,16 @@ class Chemotaxis(gym.Env):
         self._position, self._heading = move(
             self._position, self._heading, th.tensor([int(action)]), new_heading, self.step_size
         )
-        self._t += 1
         after = self._distance()
-        return self._observation(), before - after, False, self._t >= self.episode_steps, {"distance": after}
+        return self._observation(), before - after, False, False, {"distance": after}
 
 
-def make_chemotaxis(episode_steps: int = 1000, action_repeat: int = 1, **kwargs: Any) -> gym.Env:
-    """Factory for ``sb3_aif/Chemotaxis-v0``; ``action_repeat`` must be 1 (decisions are the thesis' steps).
+def make_chemotaxis(episode_steps: int | None = 1000, action_repeat: int = 1, **kwargs: Any) -> gym.Env:
+    """Factory for ``sb3_aif/Chemotaxis-v0``: the world with a raw-step time limit and optional action repeat.
 
-    :param episode_steps: steps per episode.
-    :param action_repeat: accepted for the registry's common signature; only 1 is meaningful here.
+    :param episode_steps: raw steps per episode (thesis test phase: 1000; None: unlimited).
+    :param action_repeat: raw steps per decision (1 is the thesis'); rewards are summed over them.
     :param kwargs: :class:`Chemotaxis` arguments (``start_distance``, ``step``).
+    :return: the wrapped environment.
     """
-    if action_repeat != 1:
-        raise ValueError(f"the chemotaxis task has no action repeat, got {action_repeat}")
-    return Chemotaxis(episode_steps=episode_steps, **kwargs)
+    return apply_episode_wrappers(Chemotaxis(**kwargs), episode_steps, action_repeat)
