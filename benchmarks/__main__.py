@@ -189,6 +189,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return report(args.results_dir, args.suite, args.profile)
     if args.command == "quick":
         args.suite, args.task, args.algorithm, args.seeds = "quick", None, None, None
+    if SUITES.get(args.suite) is not None and SUITES[args.suite].kind == "batched":
+        from benchmarks.ch4 import run_suite
+
+        profile = args.profile or SUITES[args.suite].default_profile
+        return run_suite(profile, args.results_dir, args.seeds, args.task)
     jobs = select_jobs(parser, args)
     problem = device_problem(args.device) if args.device is not None else None
     if problem is not None:
