@@ -10,15 +10,7 @@ from aif_core import GaussianEnsemble, Objective, RewardModel, fit_ensemble, fit
 from aif_core.rollout import check_propagation
 
 
-def linear_data(n: int = 600, seed: int = 0):
-    gen = th.Generator().manual_seed(seed)
-    states = th.randn(n, 3, generator=gen)
-    actions = th.rand(n, 2, generator=gen) * 2 - 1
-    next_states = states + 0.1 * actions @ th.tensor([[1.0, 0.0, -1.0], [0.5, 2.0, 0.0]])
-    return states, actions, next_states + 0.01 * th.randn(n, 3, generator=gen)
-
-
-def test_patience_stops_the_fit_and_counts_its_steps():
+def test_patience_stops_the_fit_and_counts_its_steps(linear_data):
     th.manual_seed(0)
     states, actions, next_states = linear_data(400)
     model = GaussianEnsemble(3, 2, ensemble_size=3, hidden_sizes=(32,))
@@ -34,7 +26,7 @@ def test_patience_stops_the_fit_and_counts_its_steps():
     assert full.n_epochs == 0 and full.n_steps == 0
 
 
-def test_warm_started_fit_on_the_same_data_stops_after_patience_epochs():
+def test_warm_started_fit_on_the_same_data_stops_after_patience_epochs(linear_data):
     th.manual_seed(0)
     states, actions, next_states = linear_data(400)
     model = GaussianEnsemble(3, 2, ensemble_size=2, hidden_sizes=(32,))
@@ -45,7 +37,7 @@ def test_warm_started_fit_on_the_same_data_stops_after_patience_epochs():
     assert again.holdout_mse < 2 * first.holdout_mse + 1e-3
 
 
-def test_patience_needs_a_holdout():
+def test_patience_needs_a_holdout(linear_data):
     states, actions, next_states = linear_data(50)
     with pytest.raises(ValueError, match="holdout_ratio"):
         fit_ensemble(GaussianEnsemble(3, 2, 2, (8,)), states, actions, next_states, n_epochs=1, patience=2)
@@ -55,7 +47,7 @@ def test_patience_needs_a_holdout():
         )
 
 
-def test_reward_model_of_the_state_reached():
+def test_reward_model_of_the_state_reached(linear_data):
     # r_t = 2 s_{t+1}[1], and s_{t+1} holds noise that (s_t, a_t) cannot predict: only a model of the
     # state reached can fit it (the error from (s_t, a_t) alone is the noise's, 2 * 0.5 = 1 in std).
     th.manual_seed(0)
@@ -184,7 +176,7 @@ def test_member_fixed_propagation_needs_a_multiple_of_the_ensemble():
         check_propagation("mixture", 0, 5)
 
 
-def test_elites_are_the_members_with_the_lowest_held_out_error():
+def test_elites_are_the_members_with_the_lowest_held_out_error(linear_data):
     # Member 0 is broken after a fit; one more epoch cannot mend it, so the refit's elites leave it out.
     th.manual_seed(0)
     states, actions, next_states = linear_data(300)

@@ -17,14 +17,6 @@ from aif_core import (
 from aif_core.training import gaussian_nll, reward_loss
 
 
-def linear_data(n: int = 600, seed: int = 0):
-    gen = th.Generator().manual_seed(seed)
-    states = th.randn(n, 3, generator=gen)
-    actions = th.rand(n, 2, generator=gen) * 2 - 1
-    next_states = states + 0.1 * actions @ th.tensor([[1.0, 0.0, -1.0], [0.5, 2.0, 0.0]])
-    return states, actions, next_states + 0.01 * th.randn(n, 3, generator=gen)
-
-
 def test_batched_members_equal_a_loop_over_members():
     th.manual_seed(0)
     model = GaussianEnsemble(3, 2, ensemble_size=4, hidden_sizes=(8, 8))
@@ -56,7 +48,7 @@ def test_sampled_next_states_follow_the_mixture():
     assert x.var().item() == pytest.approx(6.5, rel=0.02)
 
 
-def test_fit_ensemble_learns_a_linear_system_and_members_differ():
+def test_fit_ensemble_learns_a_linear_system_and_members_differ(linear_data):
     th.manual_seed(0)
     states, actions, next_states = linear_data()
     model = GaussianEnsemble(3, 2, ensemble_size=3, hidden_sizes=(32, 32))
@@ -69,7 +61,7 @@ def test_fit_ensemble_learns_a_linear_system_and_members_differ():
     assert not th.allclose(mean[0], mean[1])  # bootstraps and initialisations differ per member
 
 
-def test_holdout_keeps_each_members_best_epoch():
+def test_holdout_keeps_each_members_best_epoch(linear_data):
     th.manual_seed(0)
     states, actions, next_states = linear_data(300)
     model = GaussianEnsemble(3, 2, ensemble_size=2, hidden_sizes=(16,))
@@ -78,7 +70,7 @@ def test_holdout_keeps_each_members_best_epoch():
     assert th.isfinite(th.tensor(fit.holdout_loss))
 
 
-def test_cold_start_reinitialises_and_warm_start_keeps_weights():
+def test_cold_start_reinitialises_and_warm_start_keeps_weights(linear_data):
     th.manual_seed(0)
     states, actions, next_states = linear_data(200)
     model = GaussianEnsemble(3, 2, ensemble_size=2, hidden_sizes=(16,))
@@ -90,7 +82,7 @@ def test_cold_start_reinitialises_and_warm_start_keeps_weights():
     assert not th.equal(model.head.weight, trained)
 
 
-def test_fit_reward_on_aligned_pairs():
+def test_fit_reward_on_aligned_pairs(linear_data):
     th.manual_seed(0)
     states, actions, _ = linear_data()
     rewards = states[:, 0] * actions[:, 1]
@@ -100,7 +92,7 @@ def test_fit_reward_on_aligned_pairs():
     assert (model(states, actions) - rewards).abs().mean() < 0.1
 
 
-def test_fits_build_their_optimizer_with_the_given_factory():
+def test_fits_build_their_optimizer_with_the_given_factory(linear_data):
     th.manual_seed(0)
     states, actions, _ = linear_data(40)
     rewards = states[:, 0] - actions[:, 1]
@@ -129,7 +121,7 @@ def test_fits_build_their_optimizer_with_the_given_factory():
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf")])
-def test_fitting_non_finite_data_raises(bad):
+def test_fitting_non_finite_data_raises(linear_data, bad):
     states, actions, next_states = linear_data(50)
     states[3, 1] = bad
     with pytest.raises(ValueError, match="NaN or inf"):
@@ -183,7 +175,7 @@ def test_rollout_rejects_mismatched_states():
         score_sequences(model, RewardModel(2, 1, (4,)), Objective(), th.zeros(3, 2), th.zeros(2, 5, 4, 1))
 
 
-def test_reward_model_learns_offset_rewards_as_well_as_centred_ones():
+def test_reward_model_learns_offset_rewards_as_well_as_centred_ones(linear_data):
     # Point-mass-like rewards: far from zero with a small spread. Target normalisation makes the fit
     # as accurate, relative to the spread, as for centred rewards.
     th.manual_seed(0)
