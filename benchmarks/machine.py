@@ -28,7 +28,11 @@ def machine_info() -> dict[str, Any]:
 
 
 def commit_info() -> dict[str, Any] | None:
-    """``{"commit": sha, "dirty": bool}`` of the checkout, or None without git (tolerated)."""
+    """``{"commit": sha, "dirty": bool}`` of the checkout, or None without git (tolerated).
+
+    ``dirty`` looks at tracked files outside ``benchmarks/results``: a rerun moves the committed job files
+    aside (and writes new ones) while it runs, which says nothing about the code that produced them.
+    """
 
     def git(*args: str) -> str:
         return subprocess.run(
@@ -37,7 +41,9 @@ def commit_info() -> dict[str, Any] | None:
 
     try:
         sha = git("rev-parse", "HEAD")
-        dirty = bool(git("status", "--porcelain", "--untracked-files=no"))
+        dirty = bool(
+            git("status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)benchmarks/results")
+        )
     except (OSError, subprocess.SubprocessError):
         return None
     return dict(commit=sha, dirty=dirty)

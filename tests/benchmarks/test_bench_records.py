@@ -87,3 +87,26 @@ def test_truncated_last_line_is_dropped(tmp_path: Path) -> None:
     assert [r["type"] for r in store.read_records(path)] == ["start", "episode"]
     assert store.job_status(path) == "partial"
     assert store.set_aside(path).name == "seed0.jsonl.partial-1" and not path.exists()
+
+
+def test_commit_info_is_dirty_for_code_changes_but_not_for_result_files(tmp_path, monkeypatch):
+    import subprocess
+
+    from benchmarks import machine
+
+    def git(*args):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    git("init", "-q")
+    (tmp_path / "benchmarks" / "results").mkdir(parents=True)
+    (tmp_path / "code.py").write_text("x = 1\n")
+    (tmp_path / "benchmarks" / "results" / "seed0.jsonl").write_text("{}\n")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init")
+    monkeypatch.setattr(machine, "_REPO", tmp_path)
+    assert machine.commit_info()["dirty"] is False
+    (tmp_path / "benchmarks" / "results" / "seed0.jsonl").unlink()  # a rerun moves job files aside
+    assert machine.commit_info()["dirty"] is False
+    (tmp_path / "code.py").write_text("x = 2\n")
+    info = machine.commit_info()
+    assert info["dirty"] is True and len(info["commit"]) == 40
