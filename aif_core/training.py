@@ -59,7 +59,16 @@ class _Patience:
     member improves its best error by more than ``min_improvement`` relative; ``patience`` epochs without
     progress stop the fit."""
 
-    def __init__(self, n_members: int, patience: int | None, min_improvement: float, device: th.device):
+    def __init__(
+        self,
+        n_members: int,
+        patience: int | None,
+        min_improvement: float,
+        holdout_ratio: float,
+        device: th.device,
+    ) -> None:
+        if patience is not None and holdout_ratio == 0:
+            raise ValueError("patience needs a held-out split: set holdout_ratio > 0")
         if patience is not None and patience < 1:
             raise ValueError(f"patience must be >= 1 or None, got {patience}")
         if min_improvement < 0:
@@ -206,18 +215,16 @@ def fit_ensemble(
     :return: the losses of the fit.
     """
     check_finite("transition data", states, actions, next_states)
-    if patience is not None and holdout_ratio == 0:
-        raise ValueError("patience needs a held-out split: set holdout_ratio > 0")
+    n_members = model.ensemble_size
+    stopper = _Patience(n_members, patience, min_improvement, holdout_ratio, states.device)
     if cold_start:
         model.reset_parameters()
     train_idx, hold_idx = split_holdout(states.shape[0], holdout_ratio, states.device)
     model.fit_normalizers(states[train_idx], actions[train_idx], next_states[train_idx])
     targets = model.delta_targets(states, next_states)
-    n_members = model.ensemble_size
     # One bootstrap of the training rows per member: its own particle of p(theta | D).
     boot = bootstrap_indices(train_idx, n_members)
     optimizer = _fit_optimizer(model, learning_rate, weight_decay, make_optimizer)
-    stopper = _Patience(n_members, patience, min_improvement, states.device)
     best_nll = th.full((n_members,), float("inf"), device=states.device)
     best_state = {k: v.detach().clone() for k, v in model.named_parameters()}
     train_loss, epochs, steps = float("nan"), 0, 0
@@ -281,8 +288,7 @@ def fit_reward(
     check_finite("reward data", states, actions, rewards)
     if next_states is not None:
         check_finite("reward data", next_states)
-    if patience is not None and holdout_ratio == 0:
-        raise ValueError("patience needs a held-out split: set holdout_ratio > 0")
+    stopper = _Patience(1, patience, min_improvement, holdout_ratio, states.device)
     if cold_start:
         model.reset_parameters()
     nxt = next_states if model.next_state else None
@@ -296,7 +302,6 @@ def fit_reward(
         return reward_loss(model, states[rows], actions[rows], rewards[rows], reached)
 
     optimizer = _fit_optimizer(model, learning_rate, weight_decay, make_optimizer)
-    stopper = _Patience(1, patience, min_improvement, states.device)
     best_state = None
     train_loss, epochs, steps = float("nan"), 0, 0
     for _ in range(n_epochs):

@@ -316,10 +316,11 @@ class CHIPolicy(ModelScoring, SACPolicy):
         index = planned.nonzero().squeeze(1)
         sub_states = states[index]
 
+        # With a terminal value the imagined rewards are discounted like SAC's; without, the thesis' sum.
+        discount, value = (self.gamma, self.value) if self.terminal_value else (1.0, None)
+
         def score(actions: th.Tensor) -> th.Tensor:
-            if self.terminal_value:
-                return self.score_sequences(sub_states, actions, generator, self.gamma, self.value).score
-            return self.score_sequences(sub_states, actions, generator).score
+            return self.score_sequences(sub_states, actions, generator, discount, value).score
 
         result = self.planner.plan(score, init_mean[index], init_std[index], generator)
         mean[index], std[index], kl[index], best[index] = (
