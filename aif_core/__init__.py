@@ -4,6 +4,7 @@ Both adapters, :mod:`sb3_aif` and :mod:`torchrl_aif`, use these pieces; neither 
 """
 
 from aif_core import discrete
+from aif_core.compiled import CompiledStep
 from aif_core.ensemble import EnsembleLinear, GaussianEnsemble, Normalizer
 from aif_core.objectives import (
     IG_ESTIMATORS,
@@ -17,7 +18,7 @@ from aif_core.objectives import (
 )
 from aif_core.planners import UPDATES, PlanResult, SequencePlanner, gaussian_kl, shift_plan
 from aif_core.reward import RewardFn, RewardModel
-from aif_core.rollout import SequenceScores, imagine_step, score_sequences
+from aif_core.rollout import SequenceScores, imagine_step, member_fixed_step, score_sequences
 from aif_core.training import (
     FitResult,
     bootstrap_indices,
@@ -34,6 +35,7 @@ __all__ = [
     "OBJECTIVES",
     "UPDATES",
     "discrete",
+    "CompiledStep",
     "EnsembleLinear",
     "FitResult",
     "GaussianEnsemble",
@@ -57,6 +59,7 @@ __all__ = [
     "imagine_step",
     "information_gain",
     "knn_information_gain",
+    "member_fixed_step",
     "reward_loss",
     "score_sequences",
     "shift_plan",

@@ -148,16 +148,30 @@ class GaussianEnsemble(nn.Module):
         :return: mean and log-variance, each (E', B, S) with E' = ``n_members`` for 2-D inputs, in
             normalised delta units.
         """
+        return self.moments(self.features(states, actions))
+
+    def features(self, states: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """The last hidden layer's activations (E', B, H) of :meth:`forward`'s inputs, before the head."""
         x = self.input_normalizer(th.cat([states, actions], -1))
         if x.dim() == 2:
             x = x.expand(self.n_members, *x.shape)
         for layer in self.hidden:
             x = self.activation(layer(x))
-        mean, logvar = self.head(x).chunk(2, dim=-1)
-        n = x.shape[0]
+        return x
+
+    def moments(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Mean and soft-clamped log-variance (each (E', B, S)) of the head on (E', B, H) ``features``."""
+        mean, logvar = self.head(features).chunk(2, dim=-1)
+        n = features.shape[0]
         logvar = self.max_logvar[:n] - F.softplus(self.max_logvar[:n] - logvar)
         logvar = self.min_logvar[:n] + F.softplus(logvar - self.min_logvar[:n])
         return mean, logvar
+
+    def head_mean(self, features: th.Tensor) -> th.Tensor:
+        """The mean half of :meth:`moments` alone, (E', B, S): the head's mean columns, without the
+        log-variance and its clamps (member-mean particles never use them)."""
+        n, head = features.shape[0], self.head
+        return th.baddbmm(head.bias[:n, :, : self.state_dim], features, head.weight[:n, :, : self.state_dim])
 
     @th.no_grad()
     def select_elites(self, errors: th.Tensor) -> None:

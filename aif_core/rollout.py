@@ -103,6 +103,16 @@ def check_propagation(propagation: str, n_particles: int, n_members: int) -> Non
         )
 
 
+def check_compile_rollout(compile_rollout: bool, propagation: str) -> None:
+    """``ValueError`` for ``compile_rollout`` with the mixture: only member-fixed particles have a compiled
+    step (the mixture draws a member per particle and step, inside the step)."""
+    if compile_rollout and propagation == "mixture":
+        raise ValueError(
+            "compile_rollout compiles the step of member-fixed particles: use propagation='mean' or 'ts', or "
+            "compile_rollout=False with propagation='mixture'"
+        )
+
+
 def score_sequences(
     ensemble: GaussianEnsemble,
     reward_fn: RewardFn,
@@ -114,6 +124,7 @@ def score_sequences(
     propagation: str = "mixture",
     discount: float = 1.0,
     terminal_value: ValueFn | None = None,
+    step: StepFn | None = None,
 ) -> SequenceScores:
     """Score action sequences from a batch of start states by propagating particles.
 
@@ -129,6 +140,8 @@ def score_sequences(
         plain sum).
     :param terminal_value: a value of the imagined final state added, times ``discount ** H``, to the
         extrinsic sum (e.g. CHI's critic: the return after the horizon), or None.
+    :param step: the imagined step of member-fixed particles: None for :func:`member_fixed_step`, or a
+        compiled one (:class:`aif_core.CompiledStep`, the same values faster); the mixture ignores it.
     :return: :class:`SequenceScores` with (B, N) tensors, each summed over the horizon.
     """
     n_batch, n_cand, horizon, action_dim = actions.shape
@@ -143,7 +156,7 @@ def score_sequences(
         )
     return _score_member_fixed(
         ensemble, reward_fn, objective, states, actions, n_particles, generator, propagation == "ts",
-        discount, terminal_value,
+        discount, terminal_value, step or member_fixed_step,
     )  # fmt: skip
 
 
@@ -176,6 +189,53 @@ def _score_mixture(
     return SequenceScores(objective.combine(extrinsic, epistemic), extrinsic, epistemic)
 
 
+def member_fixed_step(
+    ensemble: GaussianEnsemble,
+    reward_fn: RewardFn,
+    objective: Objective,
+    states: th.Tensor,
+    actions: th.Tensor,
+    probe_states: th.Tensor | None,
+    probe_actions: th.Tensor | None,
+    noise: th.Tensor | None,
+    generator: th.Generator | None = None,
+) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
+    """One imagined step of member-fixed particles; the unit that ``compile_rollout`` compiles.
+
+    :param ensemble: the transition model.
+    :param reward_fn: learned reward model or user function, called as ``reward_fn(s, a, s_next)``.
+    :param objective: the objective whose per-step values are computed.
+    :param states: (E, M, S) particle states, member e's particles in batch e.
+    :param actions: (E, M, A) their actions.
+    :param probe_states: (K, S) states at which every member is evaluated for the epistemic value, or None
+        (no epistemic term).
+    :param probe_actions: (K, A) their actions, or None.
+    :param noise: (E, M, S) standard-normal draws for trajectory sampling, or None to follow each member's
+        mean (then the log-variance is never computed).
+    :param generator: random generator, used by the ``knn`` estimator only.
+    :return: next states (E, M, S), extrinsic values (E * M,) in float64, epistemic values (K,) or None.
+    """
+    epistemic = None
+    if probe_states is not None:
+        epistemic = objective.epistemic_value(*ensemble(probe_states, probe_actions), generator)
+    features = ensemble.features(states, actions)  # one batch per member: each particle's own member
+    if noise is None:
+        delta = ensemble.head_mean(features)
+    else:
+        mean, logvar = ensemble.moments(features)
+        delta = mean + (0.5 * logvar).exp() * noise
+    next_states = states + ensemble.delta_normalizer.inverse(delta)
+    state_dim, action_dim = states.shape[-1], actions.shape[-1]
+    reward = reward_fn(
+        states.reshape(-1, state_dim), actions.reshape(-1, action_dim), next_states.reshape(-1, state_dim)
+    )
+    return next_states, objective.extrinsic_value(reward), epistemic
+
+
+#: The signature of :func:`member_fixed_step`, or of its compiled form (:class:`aif_core.CompiledStep`).
+StepFn = Callable[..., tuple[th.Tensor, th.Tensor, th.Tensor | None]]
+
+
 def _score_member_fixed(
     ensemble: GaussianEnsemble,
     reward_fn: RewardFn,
@@ -187,6 +247,7 @@ def _score_member_fixed(
     sample_noise: bool,
     discount: float,
     terminal_value: ValueFn | None,
+    step: StepFn,
 ) -> SequenceScores:
     n_batch, n_cand, horizon, action_dim = actions.shape
     n_members, state_dim = ensemble.n_members, ensemble.state_dim
@@ -200,21 +261,19 @@ def _score_member_fixed(
         # Each candidate's probe particle: the first particle of a uniformly drawn member.
         member = th.randint(n_members, (n_cand,), device=x.device, generator=generator)
         probe = (member, th.arange(n_cand, device=x.device))
+    probe_x = probe_a = noise = None
     for t in range(horizon):
         a = actions[None, :, :, None, t, :].expand(*shape, action_dim).reshape(n_members, -1, action_dim)
         if probe is not None:
-            probe_x = x.view(*shape, state_dim)[probe[0], :, probe[1], 0].transpose(0, 1)  # (B, N, S)
-            probe_a = actions[:, :, t, :]
-            moments = ensemble(probe_x.reshape(-1, state_dim), probe_a.reshape(-1, action_dim))
-            epistemic += objective.epistemic_value(*moments, generator).view(n_batch, n_cand)
-        mean, logvar = ensemble(x, a)  # one batch per member: each particle's own member
+            probe_x = x.view(*shape, state_dim)[probe[0], :, probe[1], 0]  # (N, B, S)
+            probe_x = probe_x.transpose(0, 1).reshape(-1, state_dim)
+            probe_a = actions[:, :, t, :].reshape(-1, action_dim)
         if sample_noise:
-            noise = th.randn(mean.shape, device=mean.device, dtype=mean.dtype, generator=generator)
-            mean = mean + (0.5 * logvar).exp() * noise
-        next_x = x + ensemble.delta_normalizer.inverse(mean)
-        reward = reward_fn(x.reshape(-1, state_dim), a.reshape(-1, action_dim), next_x.reshape(-1, state_dim))
-        extrinsic += discount**t * objective.extrinsic_value(reward).view(extrinsic.shape)
-        x = next_x
+            noise = th.randn(x.shape, device=x.device, dtype=x.dtype, generator=generator)
+        x, ext, epi = step(ensemble, reward_fn, objective, x, a, probe_x, probe_a, noise, generator)
+        extrinsic += discount**t * ext.view(extrinsic.shape)
+        if epi is not None:
+            epistemic += epi.view(n_batch, n_cand)
     if terminal_value is not None:
         extrinsic += discount**horizon * terminal_value(x.reshape(-1, state_dim)).view(extrinsic.shape)
     extrinsic = extrinsic.view(shape).mean((0, 3))

@@ -18,9 +18,9 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules.planners import MPCPlannerBase
 
-from aif_core import Objective, PlanResult, SequencePlanner, SequenceScores, score_sequences
+from aif_core import CompiledStep, Objective, PlanResult, SequencePlanner, SequenceScores, score_sequences
 from aif_core.priors import amortised_prior
-from aif_core.rollout import resolve_particles
+from aif_core.rollout import check_compile_rollout, resolve_particles
 from aif_core.validation import (
     check_finite_observation,
     check_planning,
@@ -71,6 +71,9 @@ class EFEPlanner(MPCPlannerBase):
             ``"mixture"`` and one per member otherwise.
         propagation (str): ``"mean"`` (default, as ``sb3_aif.AIF``), ``"ts"`` or ``"mixture"``, see
             :mod:`aif_core.rollout`.
+        compile_rollout (bool): run the imagined steps through ``torch.compile``
+            (:class:`aif_core.CompiledStep`; ``"mean"``/``"ts"`` only): the same scores, faster once compiled
+            at the first plan. Defaults to False.
         kappa, beta, momentum, init_std, min_std, kl_tol, relative_beta, keep_elites: see
             :class:`aif_core.SequencePlanner`.
         policy_prior (TensorDictModuleBase, optional): the amortised policy initialising q (see above).
@@ -112,6 +115,7 @@ class EFEPlanner(MPCPlannerBase):
         update: Literal["cem", "mirror"] = "cem",
         n_particles: int | None = None,
         propagation: str = "mean",
+        compile_rollout: bool = False,
         kappa: float = 0.0,
         beta: float = 1.0,
         momentum: float = 0.0,
@@ -151,6 +155,8 @@ class EFEPlanner(MPCPlannerBase):
         self.objective = objective
         self.n_particles = resolve_particles(n_particles, propagation, ensemble.n_members)
         self.propagation = propagation
+        check_compile_rollout(compile_rollout, propagation)
+        self.rollout_step = CompiledStep() if compile_rollout else None
         self.sequence_planner = SequencePlanner(
             ensemble.action_dim,
             horizon=planning_horizon,
@@ -191,7 +197,7 @@ class EFEPlanner(MPCPlannerBase):
         wm = self.world_model
         return score_sequences(
             wm.ensemble, wm.core_reward_fn, self.objective, states, actions, self.n_particles, self.generator,
-            self.propagation,
+            self.propagation, step=self.rollout_step,
         )  # fmt: skip
 
     def _score_fn(self, states: th.Tensor):

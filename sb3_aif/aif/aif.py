@@ -40,6 +40,7 @@ _POLICY_ARGUMENTS = (
     "propagation",
     "reward_next_state",
     "n_elites",
+    "compile_rollout",
     "reward_fn",
 )
 
@@ -101,6 +102,10 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         and score it on the imagined next state; False: of (s_t, a_t).
     :param n_elites: of the ``ensemble_size`` members trained, the ``n_elites`` best on the held-out split
         predict (PETS/MBPO's elites; needs ``holdout_ratio > 0``); None: all.
+    :param compile_rollout: run the imagined steps of "ts"/"mean" particles through ``torch.compile``
+        (:class:`aif_core.CompiledStep`): the same scores, faster once compiled; compiling takes seconds to
+        minutes at the first plan (the README's throughput paragraph has the measured break-even). Falls
+        back to the eager step, with a warning, where compilation is unavailable.
     :param buffer_size: replay buffer size.
     :param learning_starts: steps of random actions before the first fit; None: the first episode.
     :param train_freq: how often the models are fitted: ``(1, "episode")`` (thesis), an int of steps or a
@@ -159,6 +164,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         patience: int | None = 5,
         reward_next_state: bool = True,
         n_elites: int | None = None,
+        compile_rollout: bool = False,
         buffer_size: int = 1_000_000,
         learning_starts: int | None = None,
         train_freq: int | tuple[int, str] = (1, "episode"),
@@ -236,6 +242,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         self.patience = patience
         self.reward_next_state = reward_next_state
         self.n_elites = n_elites
+        self.compile_rollout = compile_rollout
         self.reward_fn = reward_fn
         #: Number of model fits so far; actions are random until the first.
         self.n_model_fits = 0
@@ -257,6 +264,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
             propagation=self.propagation,
             reward_next_state=self.reward_next_state,
             n_elites=self.n_elites,
+            compile_rollout=self.compile_rollout,
             reward_fn=self.reward_fn,
         )
         super()._setup_model()

@@ -58,6 +58,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
     :param propagation: particle propagation, "mixture", "ts" or "mean" (:mod:`aif_core.rollout`).
     :param reward_next_state: the learned reward model scores (s_t, a_t, s_{t+1}) instead of (s_t, a_t).
     :param n_elites: members that predict, the best by held-out error after each fit; None: all.
+    :param compile_rollout: imagined steps through ``torch.compile`` (:class:`aif_core.CompiledStep`).
     :param reward_fn: known reward ``fn(s, a, s_next)`` in place of the learned reward model, or None.
     """
 
@@ -84,6 +85,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
         propagation: str = "mean",
         reward_next_state: bool = True,
         n_elites: int | None = None,
+        compile_rollout: bool = False,
         reward_fn: RewardFn | None = None,
     ) -> None:
         super().__init__(
@@ -107,7 +109,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
         self._build_models(
             state_dim, action_dim, ensemble_size, self.net_arch, activation_fn, reward_net_arch,
             reward_fn, n_particles, propagation, reward_next_state, n_elites, self.optimizer_class,
-            self.optimizer_kwargs,
+            self.optimizer_kwargs, compile_rollout,
         )  # fmt: skip
         self.planner = SequencePlanner(
             action_dim, horizon, n_candidates, n_iterations, "cem", top_k, momentum=momentum,
@@ -141,6 +143,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
             propagation=self.propagation,
             reward_next_state=self.reward_next_state,
             n_elites=self.ensemble.n_members if self.ensemble.n_members < self.ensemble_size else None,
+            compile_rollout=self.rollout_step is not None,
             reward_fn=self.reward_fn,
         )
         return data

@@ -48,6 +48,7 @@ _POLICY_ARGUMENTS = (
     "gamma",
     "reward_next_state",
     "n_elites",
+    "compile_rollout",
     "reward_fn",
 )
 #: ``policy_kwargs`` of the model part, dropped when exporting to a plain SAC.
@@ -163,6 +164,10 @@ class CHI(PlannedActing, SAC):
     :param reward_next_state: learn the reward as a function of (s_t, a_t, s_{t+1}); False: of (s_t, a_t).
     :param n_elites: of the ``ensemble_size`` members trained, the ``n_elites`` best on the held-out split
         predict (PETS/MBPO's elites; needs ``holdout_ratio > 0``); None: all.
+    :param compile_rollout: run the imagined steps of "ts"/"mean" particles through ``torch.compile``
+        (:class:`aif_core.CompiledStep`): the same scores, faster once compiled; compiling takes seconds to
+        minutes at the first plan (the README's throughput paragraph has the measured break-even). Falls
+        back to the eager step, with a warning, where compilation is unavailable.
     :param model_train_freq: how often the models are refitted: ``(1, "episode")`` (default, as the thesis'
         model-based agents), an int of steps, or ``(n, "step" | "episode")``; episodes of all envs count.
     :param reward_fn: a known reward ``fn(s, a, s_next) -> r`` on torch tensors in place of the learned
@@ -231,6 +236,7 @@ class CHI(PlannedActing, SAC):
         patience: int | None = 5,
         reward_next_state: bool = True,
         n_elites: int | None = None,
+        compile_rollout: bool = False,
         model_train_freq: int | tuple[int, str] = (1, "episode"),
         reward_fn: RewardFn | None = None,
         _init_setup_model: bool = True,
@@ -310,6 +316,7 @@ class CHI(PlannedActing, SAC):
         self.patience = patience
         self.reward_next_state = reward_next_state
         self.n_elites = n_elites
+        self.compile_rollout = compile_rollout
         self.model_train_freq = check_train_freq("model_train_freq", model_train_freq)
         name = type(self).__name__
         warn_endless_episodes(name, self.env, "train_freq", train_freq, "learn() never returns")
@@ -343,6 +350,7 @@ class CHI(PlannedActing, SAC):
             gamma=self.gamma,
             reward_next_state=self.reward_next_state,
             n_elites=self.n_elites,
+            compile_rollout=self.compile_rollout,
             reward_fn=self.reward_fn,
         )
         super()._setup_model()

@@ -7,8 +7,8 @@ from typing import Any
 
 import torch as th
 
-from aif_core import GaussianEnsemble, Objective, RewardFn, RewardModel, score_sequences
-from aif_core.rollout import SequenceScores, ValueFn, resolve_particles
+from aif_core import CompiledStep, GaussianEnsemble, Objective, RewardFn, RewardModel, score_sequences
+from aif_core.rollout import SequenceScores, ValueFn, check_compile_rollout, resolve_particles
 
 #: Seed of the generator behind ``predict(..., deterministic=True)``: the same observation and weights
 #: always give the same action, also after save/load.
@@ -39,6 +39,7 @@ class ModelScoring:
     objective: Objective
     n_particles: int
     propagation: str
+    rollout_step: CompiledStep | None
 
     def _build_models(
         self,
@@ -55,6 +56,7 @@ class ModelScoring:
         n_elites: int | None = None,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
+        compile_rollout: bool = False,
     ) -> None:
         """Set ``ensemble`` (``n_elites`` of its ``ensemble_size`` members predict), ``reward_model`` (None
         when ``reward_fn`` is given; a model of the state reached with ``reward_next_state``),
@@ -62,12 +64,15 @@ class ModelScoring:
         predicting member, or 1 for the mixture) and ``propagation`` (``ValueError`` unless they fit the
         ensemble, :func:`aif_core.rollout.resolve_particles`), and ``model_optimizer_class`` and
         ``model_optimizer_kwargs``, the model fits' optimizer and its keyword arguments but the learning
-        rate (SB3's meaning of ``optimizer_kwargs``)."""
+        rate (SB3's meaning of ``optimizer_kwargs``), and ``rollout_step``, the compiled imagined step with
+        ``compile_rollout`` (``ValueError`` for the mixture, which has none), else None."""
         self.ensemble = GaussianEnsemble(
             state_dim, action_dim, ensemble_size, net_arch, activation_fn, n_elites=n_elites
         )
         self.n_particles = resolve_particles(n_particles, propagation, self.ensemble.n_members)
         self.propagation = propagation
+        check_compile_rollout(compile_rollout, propagation)
+        self.rollout_step = CompiledStep() if compile_rollout else None
         self.reward_net_arch = hidden_sizes(
             reward_net_arch, [200, 200], "reward_net_arch is the reward model's"
         )
@@ -109,7 +114,7 @@ class ModelScoring:
         (``discount`` and ``terminal_value`` as in :func:`aif_core.score_sequences`)."""
         return score_sequences(
             self.ensemble, self.reward, self.objective, states, actions, self.n_particles, generator,
-            self.propagation, discount, terminal_value,
+            self.propagation, discount, terminal_value, self.rollout_step,
         )  # fmt: skip
 
     @staticmethod

@@ -13,7 +13,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded  # noqa: E40
 from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, TanhNormal  # noqa: E402
 from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv, MockBatchedUnLockedEnv  # noqa: E402
 
-from aif_core import Objective, SequencePlanner, score_sequences  # noqa: E402
+from aif_core import CompiledStep, Objective, SequencePlanner, score_sequences  # noqa: E402
 from aif_core.priors import amortised_prior  # noqa: E402
 from torchrl_aif import AIFModelEnv, EFEPlanner  # noqa: E402
 
@@ -199,3 +199,17 @@ class TestPolicyPrior:
         action = planner(env.reset(TensorDict(batch_size=[3])))["action"]
         expected = LOW + 0.5 * (th.tanh(th.tensor(0.4)) + 1.0) * (HIGH - LOW)
         th.testing.assert_close(action, th.full_like(action, expected.item()), atol=1e-2, rtol=0)
+
+
+def test_compiled_rollout_gives_the_eager_scores(make_world_model):
+    env, wm, planner = _planner(make_world_model, compile_rollout=True)
+    assert isinstance(planner.rollout_step, CompiledStep)
+    states, actions = th.randn(2, 1), th.rand(2, 16, 4, 1) * 2 - 1
+    with th.no_grad():
+        planner.generator = th.Generator().manual_seed(0)
+        compiled = planner._scores(states, actions).score
+        planner.rollout_step, planner.generator = None, th.Generator().manual_seed(0)
+        eager = planner._scores(states, actions).score
+    th.testing.assert_close(compiled, eager, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="member-fixed"):
+        _planner(make_world_model, compile_rollout=True, propagation="mixture")
