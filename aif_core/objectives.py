@@ -7,7 +7,7 @@ members evaluated on the *same* input state. :class:`Objective` composes them, a
 Information-gain estimators (the mutual information I(s_tau; theta) of eq. 3.13's third term):
 
 - ``"kl"`` (default): the pairwise-distance estimator of Kolchinsky & Tracey (2017) with D = KL, an upper
-  bound on the mutual information. Deterministic, exactly 0 when members agree and ln E when they are
+  bound on the mutual information. Deterministic, 0 (up to rounding) when members agree and ln E when they are
   fully separated; for small disagreements it is about twice the true value (two unit-variance members at
   distance d: d^2/4 against d^2/8). Chosen as the default because it is a guaranteed bound with the right
   limits, so its scale against the extrinsic term is predictable.
@@ -37,10 +37,17 @@ def _pairwise_info_gain(log_affinity: th.Tensor) -> th.Tensor:
 
 
 def pairwise_kl(mean: th.Tensor, logvar: th.Tensor) -> th.Tensor:
-    """KL(p_i || p_j) between every pair of diagonal Gaussians, (E, M, S) -> (E, E, M)."""
-    mi, mj = mean.unsqueeze(1), mean.unsqueeze(0)
-    li, lj = logvar.unsqueeze(1), logvar.unsqueeze(0)
-    return 0.5 * (lj - li + ((li - lj).exp() + (mi - mj).square() * (-lj).exp()) - 1.0).sum(-1)
+    """KL(p_i || p_j) between every pair of diagonal Gaussians, (E, M, S) -> (E, E, M).
+
+    KL_ij = 1/2 [sum_s ln var_j - sum_s ln var_i + sum_s (var_i + (mu_i - mu_j)^2) / var_j - S]: the
+    log-determinants and the exponentials are per member, so the E^2 pairs cost only a difference, a square,
+    an add and a product per dimension (this runs at every imagined step of a plan).
+    """
+    precision = (-logvar).exp()
+    spread = (mean.unsqueeze(1) - mean.unsqueeze(0)).square() + logvar.exp().unsqueeze(1)  # [i, j]
+    quadratic = (spread * precision.unsqueeze(0)).sum(-1)
+    logdet = logvar.sum(-1)
+    return 0.5 * (logdet.unsqueeze(0) - logdet.unsqueeze(1) + quadratic - mean.shape[-1])
 
 
 def pairwise_bhattacharyya(mean: th.Tensor, logvar: th.Tensor) -> th.Tensor:
