@@ -240,8 +240,10 @@ class GaussianEnsemble(nn.Module):
         """PETS' penalty that keeps the learned log-variance bounds tight."""
         return self.max_logvar.sum() - self.min_logvar.sum()
 
-    def matmul_flops(self, n_rows: int) -> int:
+    def matmul_flops(self, n_rows: int, mean_only: bool = False) -> int:
         """Multiply-add FLOPs (2 per MAC) of one forward pass of the predicting members on ``n_rows``
-        inputs."""
-        sizes = [layer.weight.shape[1:] for layer in [*self.hidden, self.head]]
+        inputs each (with ``mean_only``, the head's mean columns alone, as :meth:`head_mean`)."""
+        sizes = [tuple(layer.weight.shape[1:]) for layer in [*self.hidden, self.head]]
+        if mean_only:
+            sizes[-1] = (sizes[-1][0], self.state_dim)
         return 2 * self.n_members * n_rows * sum(i * o for i, o in sizes)

@@ -1,21 +1,26 @@
 """Throughput: how close the planner comes to the machine's matmul peak, and what share of an acting step
 is planning (``python -m benchmarks.throughput``; later the ``throughput`` suite).
 
-Four measurements in one run, written to ``results/throughput.{json,md}``:
+Five measurements in one run, written to ``results/throughput.{json,md}``:
 
 a. peak: dense fp32 ``th.mm`` of 2048 x 2048, best of several, all cores.
 b. planner: ``SequencePlanner.plan`` on a Half-Cheetah-sized problem (17-d state, 6-d action, ensemble of
-   5 x 3 x 400 SiLU, reward model AIF's default 2 x 200, 700 candidates, top 70, horizon 30, 7 iterations,
-   1 particle), objective FEEF with ``preferred_reward=None`` (Half-Cheetah has no known maximum reward,
-   so the extrinsic value is the expected reward) and the default KL information gain, on *untrained*
-   models (the cost does not depend on the weights). Achieved FLOP/s counts the matmuls only:
-   ``I * H * (ensemble.matmul_flops(N * P) + reward_model.matmul_flops(N * P))``; everything else
-   (sampling, information gain, top-k, refits) is overhead against that count.
-c. acting: AIF on Half-Cheetah run; after one random episode and a first fit, the planning share is the
+   5 x 3 x 400 SiLU, reward model AIF's default 2 x 200, 700 candidates, top 70, horizon 30, 7 iterations),
+   objective FEEF with ``preferred_reward=None`` (Half-Cheetah has no known maximum reward, so the
+   extrinsic value is the expected reward) and the default KL information gain, on *untrained* models (the
+   cost does not depend on the weights), in two forms: the thesis' (one mixture particle, reward of
+   (s, a)) and the package's defaults (one member-mean particle per member, reward of the state reached),
+   the latter eager and compiled (``compile_rollout``). Achieved FLOP/s counts the matmuls only
+   (:func:`plan_matmul_flops`); everything else (sampling, information gain, top-k, refits) is overhead
+   against that count.
+c. decisions: ms per ``policy.plan`` of the cpu profile's agents as the benchmark jobs build them (AIF,
+   CEM-MPC and CHI on Half-Cheetah run, AIF on Mountain Car), eager and compiled, interleaved; the compile
+   time (first compiled plan minus an eager one) and the plans after which compiling pays off.
+d. acting: AIF on Half-Cheetah run; after one random episode and a first fit, the planning share is the
    summed plan time over the summed wall time of the acting steps (plan, env step, buffer insert),
    fits excluded. On CPU the planner of (b) takes seconds per step, so (c) uses a smaller planner
    (:data:`ACTING_CPU`) unless ``--acting full``.
-d. SAC: SB3 SAC's (default) training steps per second on the same env, after its learning starts.
+e. SAC: SB3 SAC's (default) training steps per second on the same env, after its learning starts.
 
 The machine is often shared: the load average before the run is recorded with the numbers.
 """
@@ -35,7 +40,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
-from aif_core import GaussianEnsemble, Objective, RewardModel, SequencePlanner, score_sequences
+from aif_core import CompiledStep, GaussianEnsemble, Objective, RewardModel, SequencePlanner, score_sequences
 from benchmarks.machine import commit_info, device_problem, machine_info
 from benchmarks.store import now
 
@@ -56,9 +61,13 @@ class PlannerConfig:
     horizon: int = 30
     n_iterations: int = 7
     n_particles: int = 1
+    propagation: str = "mixture"
+    reward_next_state: bool = False
 
 
 HALF_CHEETAH = PlannerConfig()
+#: HALF_CHEETAH's sizes with the package's defaults: a member-mean particle per member, reward of s'.
+HALF_CHEETAH_DEFAULTS = replace(HALF_CHEETAH, propagation="mean", n_particles=5, reward_next_state=True)
 #: The acting measurement's planner on CPU: ~40x fewer FLOPs per plan than HALF_CHEETAH.
 ACTING_CPU = PlannerConfig(hidden=(200, 200, 200), n_candidates=200, top_k=20, horizon=15, n_iterations=4)
 
@@ -84,21 +93,42 @@ def peak_matmul_flops(n: int = 2048, repeats: int = 10, device: str = "cpu") -> 
     return dict(n=n, best_s=min(times), median_s=float(np.median(times)), flops=2 * n**3 / min(times))
 
 
-def build_planner(config: PlannerConfig, device: th.device) -> tuple[Callable[[int | None], None], int]:
-    """Untrained models and a CEM planner; returns ``plan(n_iterations=None)`` and the matmul FLOPs of
-    one full plan."""
+def plan_matmul_flops(config: PlannerConfig, ensemble: GaussianEnsemble, reward: RewardModel) -> int:
+    """Matmul FLOPs of one full plan: per imagined step, the mixture evaluates every member on each of the
+    N * P particles; member-fixed particles evaluate their own member (the mean head alone for "mean")
+    plus every member on one probe particle per candidate for the information gain; the reward model
+    scores every particle."""
+    rows = config.n_candidates * config.n_particles
+    if config.propagation == "mixture":
+        dynamics = ensemble.matmul_flops(rows)
+    else:
+        particles = ensemble.matmul_flops(rows // ensemble.n_members, config.propagation == "mean")
+        dynamics = particles + ensemble.matmul_flops(config.n_candidates)
+    return config.n_iterations * config.horizon * (dynamics + reward.matmul_flops(rows))
+
+
+def build_planner(
+    config: PlannerConfig, device: th.device, compiled: bool = False
+) -> tuple[Callable[[int | None], None], int]:
+    """Untrained models and a CEM planner, the imagined step compiled with ``compiled``; returns
+    ``plan(n_iterations=None)`` and the matmul FLOPs of one full plan."""
     ensemble = GaussianEnsemble(config.state_dim, config.action_dim, config.ensemble_size, config.hidden)
-    reward = RewardModel(config.state_dim, config.action_dim, config.reward_hidden)
+    reward = RewardModel(
+        config.state_dim, config.action_dim, config.reward_hidden, next_state=config.reward_next_state
+    )
     ensemble, reward = ensemble.to(device), reward.to(device)
     objective = Objective("feef", preferred_reward=None)
     planner = SequencePlanner(
         config.action_dim, config.horizon, config.n_candidates, config.n_iterations, "cem", config.top_k
     )
     states = th.randn(1, config.state_dim, device=device)
-    rows = config.n_candidates * config.n_particles
+    step = CompiledStep() if compiled else None
 
     def score(actions: th.Tensor) -> th.Tensor:
-        return score_sequences(ensemble, reward, objective, states, actions, config.n_particles).score
+        return score_sequences(
+            ensemble, reward, objective, states, actions, config.n_particles, propagation=config.propagation,
+            step=step,
+        ).score  # fmt: skip
 
     @th.no_grad()
     def plan(n_iterations: int | None = None) -> None:
@@ -108,20 +138,20 @@ def build_planner(config: PlannerConfig, device: th.device) -> tuple[Callable[[i
         planner.plan(score, init_mean)
         _sync(device)
 
-    flops = config.n_iterations * config.horizon * (ensemble.matmul_flops(rows) + reward.matmul_flops(rows))
-    return plan, flops
+    return plan, plan_matmul_flops(config, ensemble, reward)
 
 
 def planner_flops(
-    config: PlannerConfig = HALF_CHEETAH, repeats: int = 3, device: str = "cpu"
+    config: PlannerConfig = HALF_CHEETAH, repeats: int = 3, device: str = "cpu", compiled: bool = False
 ) -> dict[str, Any]:
-    """Time ``SequencePlanner.plan`` (after a one-iteration warm-up) and report the achieved matmul FLOP/s.
+    """Time ``SequencePlanner.plan`` (after a one-iteration warm-up, which compiles the step with
+    ``compiled``) and report the achieved matmul FLOP/s.
 
     On a shared machine the available compute drifts during a run, so every call is bracketed by two short
     peak measurements and also compared with their mean: ``share_median`` is the median over calls of
     planner FLOP/s / peak FLOP/s at that moment.
     """
-    plan, flops = build_planner(config, th.device(device))
+    plan, flops = build_planner(config, th.device(device), compiled)
     plan(1)
     times, shares = [], []
     for _ in range(repeats):
@@ -134,6 +164,7 @@ def planner_flops(
     median = float(np.median(times))
     return dict(
         config=asdict(config),
+        compiled=compiled,
         matmul_flops_per_plan=flops,
         times_s=times,
         median_s=median,
@@ -146,7 +177,14 @@ def planner_flops(
 
 #: The profiled problem: HALF_CHEETAH's per-step shapes, 5 steps and one iteration (the cost per step
 #: is the same at every step and iteration, so this is where the time of a full plan goes, 42x cheaper).
-PROFILED = replace(HALF_CHEETAH, horizon=5, n_iterations=1)
+PROFILED = replace(HALF_CHEETAH_DEFAULTS, horizon=5, n_iterations=1)
+
+#: The planner forms of (b): label -> (problem, compiled).
+PLANNER_FORMS = {
+    "thesis (mixture, 1 particle), eager": (HALF_CHEETAH, False),
+    "defaults (member means, 5 particles), eager": (HALF_CHEETAH_DEFAULTS, False),
+    "defaults, compiled": (HALF_CHEETAH_DEFAULTS, True),
+}
 
 
 def profile_planner(config: PlannerConfig = PROFILED, device: str = "cpu", rows: int = 15) -> str:
@@ -161,6 +199,68 @@ def profile_planner(config: PlannerConfig = PROFILED, device: str = "cpu", rows:
         plan()
     sort = "self_cuda_time_total" if dev.type == "cuda" else "self_cpu_time_total"
     return prof.key_averages().table(sort_by=sort, row_limit=rows)
+
+
+#: (algorithm, task) pairs of :func:`decision_times`: the cpu profile's planners, dense and sparse tasks.
+DECISION_AGENTS = (
+    ("aif", "half_cheetah_run"),
+    ("cem-mpc", "half_cheetah_run"),
+    ("chi", "half_cheetah_run"),
+    ("aif", "mountain_car"),
+)
+
+
+def decision_times(
+    algorithm: str, task: str, profile: str = "cpu", plans: int = 10, device: str = "cpu"
+) -> dict[str, Any]:
+    """ms per ``policy.plan`` of a benchmark agent (untrained, built as its jobs build it), eager and with
+    the compiled step, interleaved so that a drifting machine load hits both alike.
+
+    ``compile_s`` is the first compiled plan's time less an eager plan's, and ``break_even_plans`` the
+    plans after which the compiled path has saved that time (None when it is not faster).
+    """
+    from benchmarks.algorithms import ALGORITHMS
+    from benchmarks.profiles import PROFILES
+    from benchmarks.tasks import TASKS, make_env
+
+    prof, spec, algo = PROFILES[profile], TASKS[task], ALGORITHMS[algorithm]
+    env = make_env(spec, prof.settings(task))
+    model = algo.build(env, spec, prof.algorithm_kwargs(algo.family, task), 0, device)
+    policy = model.policy
+    if hasattr(policy, "n_model_fits"):  # CHI plans only after a fit; the cost does not depend on weights
+        policy.n_model_fits.fill_(1)
+    obs = th.as_tensor(env.reset(seed=0)[0][None], dtype=th.float32, device=model.device)
+
+    def timed() -> float:
+        start = time.perf_counter()
+        policy.plan(obs)
+        return time.perf_counter() - start
+
+    timed()  # warm-up
+    eager_first = timed()
+    policy.rollout_step = CompiledStep()
+    first = timed()
+    eager, compiled = [], []
+    for _ in range(plans):
+        step, policy.rollout_step = policy.rollout_step, None
+        eager.append(timed())
+        policy.rollout_step = step
+        compiled.append(timed())
+    env.close()
+    eager_ms, compiled_ms = 1e3 * float(np.median(eager)), 1e3 * float(np.median(compiled))
+    compile_s = max(0.0, first - eager_first)
+    saved_ms = eager_ms - compiled_ms
+    return dict(
+        algorithm=algorithm,
+        task=task,
+        plans=plans,
+        eager_ms=eager_ms,
+        compiled_ms=compiled_ms,
+        speedup=eager_ms / compiled_ms,
+        compile_s=compile_s,
+        break_even_plans=int(np.ceil(1e3 * compile_s / saved_ms)) if saved_ms > 0 else None,
+        fallback_reason=policy.rollout_step.fallback_reason,
+    )
 
 
 class StepTimer(BaseCallback):
@@ -264,7 +364,7 @@ def sac_steps_per_second(
 
 
 #: Targets of the issue: planner FLOP/s against peak, planning share of an acting step.
-PEAK_TARGET, SHARE_TARGET = 0.65, 0.90
+PEAK_TARGET, SHARE_TARGET = 0.70, 0.90
 
 
 def _commit(info: dict[str, Any] | None) -> str:
@@ -283,7 +383,7 @@ def _machine(m: dict[str, Any]) -> str:
 def markdown(result: dict[str, Any]) -> str:
     """The results as a short markdown page."""
     act, sac = result["acting"], result["sac"]
-    c, a = result["runs"][0]["planner"]["config"], act["config"]
+    c, a = next(iter(result["runs"][0]["planners"].values()))["config"], act["config"]
     lines = [
         "# Throughput",
         "",
@@ -291,19 +391,38 @@ def markdown(result: dict[str, Any]) -> str:
         f"- machine: {_machine(result['machine'])}",
         f"- device: {result['device']}; load average (1, 5, 15 min) before the run: {result['load_average']}",
         "",
-        "| torch threads | peak fp32 matmul (best) | planner (median call) | planner / best peak | "
-        "planner / peak around each call, median (target >= 65%) |",
-        "|---|---|---|---|---|",
+        "| torch threads | peak fp32 matmul (best) | planner | planner (median call) | planner / best peak | "
+        "planner / peak around each call, median (target >= 70%) |",
+        "|---|---|---|---|---|---|",
     ]
     for run in result["runs"]:
-        peak, plan = run["peak"], run["planner"]
-        calls = ", ".join(f"{100 * x:.0f}%" for x in plan["share_per_call"])
+        peak = run["peak"]
+        for label, plan in run["planners"].items():
+            calls = ", ".join(f"{100 * x:.0f}%" for x in plan["share_per_call"])
+            lines.append(
+                f"| {run['threads']} | {peak['flops'] / 1e9:.1f} GFLOP/s | {label} | "
+                f"{plan['flops_median'] / 1e9:.1f} GFLOP/s "
+                f"({plan['median_s']:.1f} s per plan, {plan['matmul_flops_per_plan'] / 1e9:.0f} GFLOP) | "
+                f"{100 * plan['flops_median'] / peak['flops']:.0f}% "
+                f"(best call {100 * plan['flops_best'] / peak['flops']:.0f}%) | "
+                f"{100 * plan['share_median']:.0f}% (calls: {calls}) |"
+            )
+    decisions = result["decisions"]
+    lines += [
+        "",
+        f"## Decisions at the cpu profile's sizes ({decisions['threads']} thread(s), median of "
+        f"{decisions['agents'][0]['plans']} interleaved plans each)",
+        "",
+        "| agent | task | eager ms / plan | compiled ms / plan | speedup | compile s | pays off after |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for d in decisions["agents"]:
+        pays = f"{d['break_even_plans']} plans" if d["break_even_plans"] is not None else "never"
+        if d["fallback_reason"]:
+            pays += f" (fell back to eager: {d['fallback_reason']})"
         lines.append(
-            f"| {run['threads']} | {peak['flops'] / 1e9:.1f} GFLOP/s | "
-            f"{plan['flops_median'] / 1e9:.1f} GFLOP/s "
-            f"({plan['median_s']:.1f} s per plan) | {100 * plan['flops_median'] / peak['flops']:.0f}% "
-            f"(best call {100 * plan['flops_best'] / peak['flops']:.0f}%) | "
-            f"{100 * plan['share_median']:.0f}% (calls: {calls}) |"
+            f"| {d['algorithm']} | {d['task']} | {d['eager_ms']:.1f} | {d['compiled_ms']:.1f} | "
+            f"{d['speedup']:.2f} | {d['compile_s']:.1f} | {pays} |"
         )
     lines += [
         "",
@@ -317,9 +436,10 @@ def markdown(result: dict[str, Any]) -> str:
         f"Peak: th.mm of {result['runs'][0]['peak']['n']}^2 fp32, best of 10. Planner problem: state "
         f"{c['state_dim']}, action {c['action_dim']}, ensemble {c['ensemble_size']} x {c['hidden']} SiLU, "
         f"reward model {c['reward_hidden']} ReLU, {c['n_candidates']} candidates, top {c['top_k']}, horizon "
-        f"{c['horizon']}, {c['n_iterations']} iterations, {c['n_particles']} particle; FEEF with "
-        "preferred_reward None (expected reward), KL information gain; untrained models; "
-        f"{result['runs'][0]['planner']['matmul_flops_per_plan'] / 1e9:.0f} GFLOP of matmuls per plan.",
+        f"{c['horizon']}, {c['n_iterations']} iterations; the thesis' form draws one mixture particle per "
+        "candidate and scores the reward of (s, a), the defaults follow one member mean per member, probe "
+        "one particle per candidate for the information gain and score the reward of (s, a, s'); FEEF with "
+        "preferred_reward None (expected reward), KL information gain; untrained models.",
         "",
         f"Acting run: Half-Cheetah run, {act['episode_steps']} raw steps x action repeat "
         f"{act['action_repeat']}, planner: ensemble {a['ensemble_size']} x {a['hidden']}, reward "
@@ -331,8 +451,8 @@ def markdown(result: dict[str, Any]) -> str:
     for run in result["runs"]:
         if "profile" in run:
             lines += [
-                f"## Where a plan's time goes ({run['threads']} threads; torch.profiler, "
-                "horizon 5, 1 iteration)",
+                f"## Where a plan's time goes ({run['threads']} threads; torch.profiler, the defaults' "
+                "form eager, horizon 5, 1 iteration)",
                 "",
                 "```",
                 run["profile"],
@@ -350,6 +470,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--acting", choices=("small", "full"), default="small", help="planner of (c)")
     parser.add_argument("--profile", action="store_true", help="profile the planner even when on target")
     parser.add_argument("--results-dir", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--threads", type=int, nargs="+", default=None, help="thread counts of (b) (default: all cores, 1)"
+    )
     args = parser.parse_args(argv)
     problem = device_problem(args.device)
     if problem is not None:
@@ -365,19 +488,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     # All cores (the measurement asked for), and one thread as a control: on a shared machine extra
     # threads can cost more than they give.
-    for threads in dict.fromkeys((cores, 1)):
+    for threads in dict.fromkeys(args.threads or (cores, 1)):
         th.set_num_threads(threads)
-        run: dict[str, Any] = dict(threads=threads, peak=peak_matmul_flops(device=args.device))
-        run["planner"] = planner_flops(device=args.device)
-        share = run["planner"]["share_median"]
-        print(
-            f"{threads} threads: peak {run['peak']['flops'] / 1e9:.1f} GFLOP/s, planner "
-            f"{run['planner']['flops_median'] / 1e9:.1f} GFLOP/s = {100 * share:.0f}% of peak",
-            flush=True,
-        )
-        if share < PEAK_TARGET or args.profile:
+        run: dict[str, Any] = dict(threads=threads, peak=peak_matmul_flops(device=args.device), planners={})
+        for label, (config, compiled) in PLANNER_FORMS.items():
+            plan = run["planners"][label] = planner_flops(config, device=args.device, compiled=compiled)
+            print(
+                f"{threads} threads, {label}: peak {run['peak']['flops'] / 1e9:.1f} GFLOP/s, planner "
+                f"{plan['flops_median'] / 1e9:.1f} GFLOP/s = {100 * plan['share_median']:.0f}% of peak",
+                flush=True,
+            )
+        if min(p["share_median"] for p in run["planners"].values()) < PEAK_TARGET or args.profile:
             run["profile"] = profile_planner(device=args.device)
         result["runs"].append(run)
+    # Benchmark jobs run one thread each: the decisions are timed as they run there.
+    th.set_num_threads(1)
+    result["decisions"] = dict(
+        threads=1, agents=[decision_times(a, t, device=args.device) for a, t in DECISION_AGENTS]
+    )
+    for d in result["decisions"]["agents"]:
+        speed = f"{d['speedup']:.2f}x compiled, {d['compile_s']:.0f} s to compile"
+        print(f"{d['algorithm']} on {d['task']}: {speed}", flush=True)
     th.set_num_threads(cores)
     acting = HALF_CHEETAH if args.acting == "full" else ACTING_CPU
     result["acting"] = dict(threads=cores, **aif_acting(acting, device=args.device))

@@ -35,3 +35,32 @@ def test_throughput_suite_test_profile(tmp_path) -> None:
     planners = result["torchrl_planners"]
     assert planners["available"] is False and planners["reason"] or planners["efe_planner_s"] > 0
     assert "steps / s" in (tmp_path / "throughput" / "test" / "steps.md").read_text()
+
+
+def test_member_fixed_flop_count_hand_computed() -> None:
+    from dataclasses import replace
+
+    config = replace(TINY, propagation="mean", n_particles=4, reward_next_state=True)
+    _, flops = build_planner(config, th.device("cpu"))
+    # 8 candidates x 4 particles = 32 rows, 16 per member; each member on its own rows, the mean head only
+    # (2 outputs), then every member on the 8 probe rows with the full head (4 outputs).
+    particles = 2 * 2 * 16 * (3 * 8 + 8 * 2)
+    probe = 2 * 2 * 8 * (3 * 8 + 8 * 4)
+    reward = 2 * 32 * (5 * 4 + 4 * 1)  # inputs s, a, s'
+    assert flops == 1 * 2 * (particles + probe + reward)
+
+
+def test_decision_times_compare_eager_and_compiled_plans_of_a_benchmark_agent() -> None:
+    from benchmarks.throughput import decision_times
+
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    try:
+        result = decision_times("aif", "mountain_car", profile="test", plans=2)
+    finally:
+        th.set_num_threads(threads)
+    assert result["fallback_reason"] is None
+    assert result["eager_ms"] > 0 and result["compiled_ms"] > 0 and result["compile_s"] >= 0
+    assert result["speedup"] == result["eager_ms"] / result["compiled_ms"]
+    saved = result["eager_ms"] - result["compiled_ms"]
+    assert (result["break_even_plans"] is None) == (saved <= 0)
