@@ -69,7 +69,9 @@ HALF_CHEETAH = PlannerConfig()
 #: HALF_CHEETAH's sizes with the package's defaults: a member-mean particle per member, reward of s'.
 HALF_CHEETAH_DEFAULTS = replace(HALF_CHEETAH, propagation="mean", n_particles=5, reward_next_state=True)
 #: The acting measurement's planner on CPU: ~40x fewer FLOPs per plan than HALF_CHEETAH.
-ACTING_CPU = PlannerConfig(hidden=(200, 200, 200), n_candidates=200, top_k=20, horizon=15, n_iterations=4)
+ACTING_CPU = replace(
+    HALF_CHEETAH_DEFAULTS, hidden=(200, 200, 200), n_candidates=200, top_k=20, horizon=15, n_iterations=4
+)
 
 
 def _sync(device: th.device) -> None:
@@ -317,6 +319,8 @@ def aif_acting(
         top_k=config.top_k,
         n_iterations=config.n_iterations,
         n_particles=config.n_particles,
+        propagation=config.propagation,
+        reward_next_state=config.reward_next_state,
         n_epochs=5,  # the fits are not measured; a few epochs keep the run short
         policy_kwargs=dict(net_arch=list(config.hidden), reward_net_arch=list(config.reward_hidden)),
         seed=0,
