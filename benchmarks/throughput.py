@@ -218,8 +218,9 @@ def decision_times(
     """ms per ``policy.plan`` of a benchmark agent (untrained, built as its jobs build it), eager and with
     the compiled step, interleaved so that a drifting machine load hits both alike.
 
-    ``compile_s`` is the first compiled plan's time less an eager plan's, and ``break_even_plans`` the
-    plans after which the compiled path has saved that time (None when it is not faster).
+    ``compile_s`` is the first compiled plan's time less an eager plan's, compiled with inductor's caches
+    off (as on a fresh machine), and ``break_even_plans`` the plans after which the compiled path has saved
+    that time (None when it is not faster).
     """
     from benchmarks.algorithms import ALGORITHMS
     from benchmarks.profiles import PROFILES
@@ -241,7 +242,9 @@ def decision_times(
     timed()  # warm-up
     eager_first = timed()
     policy.rollout_step = CompiledStep()
-    first = timed()
+    # A cold compile, as on a fresh machine: inductor's on-disk caches would hide most of it on a rerun.
+    with th._inductor.config.patch(force_disable_caches=True):
+        first = timed()
     eager, compiled = [], []
     for _ in range(plans):
         step, policy.rollout_step = policy.rollout_step, None
@@ -417,7 +420,8 @@ def markdown(result: dict[str, Any]) -> str:
         f"## Decisions at the cpu profile's sizes ({decisions['threads']} thread(s), median of "
         f"{decisions['agents'][0]['plans']} interleaved plans each)",
         "",
-        "| agent | task | eager ms / plan | compiled ms / plan | speedup | compile s | pays off after |",
+        "| agent | task | eager ms / plan | compiled ms / plan | speedup | compile s (cold caches) | "
+        "pays off after |",
         "|---|---|---|---|---|---|---|",
     ]
     for d in decisions["agents"]:
@@ -513,11 +517,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     for d in result["decisions"]["agents"]:
         speed = f"{d['speedup']:.2f}x compiled, {d['compile_s']:.0f} s to compile"
         print(f"{d['algorithm']} on {d['task']}: {speed}", flush=True)
-    th.set_num_threads(cores)
+    # Acting and SAC as a user runs them: all cores, or the most threads asked for.
+    acting_threads = max(args.threads) if args.threads else cores
+    th.set_num_threads(acting_threads)
     acting = HALF_CHEETAH if args.acting == "full" else ACTING_CPU
-    result["acting"] = dict(threads=cores, **aif_acting(acting, device=args.device))
+    result["acting"] = dict(threads=acting_threads, **aif_acting(acting, device=args.device))
     print(f"AIF planning share of acting steps: {100 * result['acting']['planning_share']:.1f}%", flush=True)
-    result["sac"] = dict(threads=cores, **sac_steps_per_second())
+    result["sac"] = dict(threads=acting_threads, **sac_steps_per_second())
     print(f"SAC: {result['sac']['steps_per_s']:.1f} training steps/s", flush=True)
     args.results_dir.mkdir(parents=True, exist_ok=True)
     (args.results_dir / "throughput.json").write_text(json.dumps(result, indent=2) + "\n")
