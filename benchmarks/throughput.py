@@ -242,7 +242,9 @@ def decision_times(
     timed()  # warm-up
     eager_first = timed()
     policy.rollout_step = CompiledStep()
-    # A cold compile, as on a fresh machine: inductor's on-disk caches would hide most of it on a rerun.
+    # A cold compile, as on a fresh machine: dynamo's in-process cache (an earlier agent's graph of the same
+    # shapes) and inductor's on-disk caches would hide most of it.
+    th._dynamo.reset()
     with th._inductor.config.patch(force_disable_caches=True):
         first = timed()
     eager, compiled = [], []
