@@ -189,15 +189,28 @@ class EnsembleWorldModel(TensorDictModule):
         return self.ensemble.sample_next_state(states, mean, logvar, generator)
 
     @th.no_grad()
-    def fit_normalizers(self, observation: th.Tensor, action: th.Tensor, next_observation: th.Tensor) -> None:
-        """Fit the ensemble's (and the learned reward model's) data statistics.
+    def fit_normalizers(
+        self,
+        observation: th.Tensor,
+        action: th.Tensor,
+        next_observation: th.Tensor,
+        reward: th.Tensor | None = None,
+    ) -> None:
+        """Fit the ensemble's (and the learned reward model's) input and target statistics.
 
         :param observation: (N, S) states s_t.
         :param action: (N, A) actions in the env's units.
         :param next_observation: (N, S) states s_{t+1}.
+        :param reward: (N,) or (N, 1) rewards r_t, required with a learned :class:`aif_core.RewardModel`
+            (its target is normalised by their statistics: without them a reward scale far from 1 is
+            learned as badly as unnormalised) and ignored with a known reward function.
         """
         actions = self.scale_action(action)
+        if self.reward_model is not None and reward is None:
+            raise ValueError("the world model learns its reward: pass the rewards to fit_normalizers")
         self.ensemble.fit_normalizers(observation, actions, next_observation)
         if self.reward_model is not None:
-            self.reward_model.fit_normalizers(observation, actions, next_states=next_observation)
+            self.reward_model.fit_normalizers(
+                observation, actions, reward.reshape(-1), next_states=next_observation
+            )
         self.module.normalizers_fitted.fill_(True)

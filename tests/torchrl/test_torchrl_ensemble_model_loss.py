@@ -151,9 +151,8 @@ class TestEnsembleModelLoss:
         td[key][3, 0] = bad
         with pytest.raises(ValueError, match="NaN or inf"):
             loss(td)
-        if key != ("next", "reward"):  # the normalisers never read the reward
-            with pytest.raises(ValueError, match="NaN or inf"):
-                loss.fit_normalizers(td)
+        with pytest.raises(ValueError, match="NaN or inf"):
+            loss.fit_normalizers(td)
         for k, v in wm.state_dict().items():
             th.testing.assert_close(v, before[k])
         assert not wm.normalizers_fitted
@@ -184,3 +183,43 @@ class TestEnsembleModelLoss:
             optim.step()
         assert out["dynamics_nll"] < first["dynamics_nll"] - 0.5
         assert out["loss_reward"] < 0.2 * first["loss_reward"]
+
+    def test_reward_normalizer_fitted_to_the_rewards(self, make_world_model, transitions):
+        wm = make_world_model()
+        td = transitions(batch_size=(64,))
+        td["next", "reward"] = 1000.0 + 175.0 * td["next", "reward"]
+        EnsembleModelLoss(wm).fit_normalizers(td)
+        rewards = td["next", "reward"][:, 0]
+        th.testing.assert_close(wm.reward_model.reward_normalizer.mean, rewards.mean(0, keepdim=True))
+        th.testing.assert_close(
+            wm.reward_model.reward_normalizer.std, rewards.std(0, keepdim=True), rtol=1e-2, atol=0
+        )
+        with pytest.raises(ValueError, match="pass the rewards"):
+            wm.fit_normalizers(td["observation"], td["action"], td["next", "observation"])
+
+    def test_learns_a_reward_far_from_unit_scale(self, make_world_model, transitions):
+        # Rewards around 1000 with std ~175: the target normaliser must carry the scale (with mean 0 and
+        # std 1 left in place, 1000 Adam steps leave an RMSE of ~200), as aif_core.fit_reward's does.
+        wm = make_world_model(hidden=(64, 64), ensemble_size=2)
+        loss = EnsembleModelLoss(wm)
+
+        def data(n):
+            td = transitions(batch_size=(n,))
+            obs, act = td["observation"], td["action"]
+            td["next", "reward"] = 1000.0 + 200.0 * (th.sin(obs[:, :1]) + obs[:, 1:2] * act)
+            return td
+
+        train, test = data(2048), data(512)
+        loss.fit_normalizers(train)
+        optim = th.optim.Adam(loss.world_model.reward_model.parameters(), lr=1e-3)
+        for _ in range(1000):
+            batch = train[th.randint(0, 2048, (128,))]
+            optim.zero_grad()
+            loss(batch)["loss_reward"].backward()
+            optim.step()
+        with th.no_grad():
+            predicted = wm.core_reward_fn(test["observation"], wm.scale_action(test["action"]), None)
+        target = test["next", "reward"][:, 0]
+        rmse = (predicted - target).square().mean().sqrt().item()
+        assert target.std() > 150.0
+        assert rmse < 0.1 * target.std().item(), rmse

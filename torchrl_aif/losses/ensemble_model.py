@@ -136,31 +136,31 @@ class EnsembleModelLoss(LossModule):
         # No value estimator: only refresh the input keys.
         self._set_in_keys()
 
-    def _transitions(self, tensordict: TensorDictBase) -> tuple[th.Tensor, ...]:
-        """Flat (N, .) transitions, checked to be finite."""
+    def _transitions(self, tensordict: TensorDictBase) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor | None]:
+        """Flat (N, .) transitions and, for a learned reward model, the (N,) rewards, checked to be finite."""
         keys = self.tensor_keys
         td = tensordict.reshape(-1)
         obs, action, next_obs = td.get(keys.observation), td.get(keys.action), td.get(keys.next_observation)
         check_finite("observations", obs, next_obs)
         check_finite("actions", action)
-        return obs, action, next_obs
+        reward = None
+        if self.world_model.reward_model is not None:
+            reward = td.get(keys.reward).reshape(-1)
+            check_finite("rewards", reward)
+        return obs, action, next_obs, reward
 
     @th.no_grad()
     def fit_normalizers(self, tensordict: TensorDictBase) -> None:
-        """Fit the world model's input and target statistics to a data set (e.g. ``replay_buffer[:]``)."""
-        obs, action, next_obs = self._transitions(tensordict)
-        self.world_model.fit_normalizers(obs, action, next_obs)
+        """Fit the world model's input and target statistics (the rewards' too, for a learned reward model)
+        to a data set, e.g. ``replay_buffer[:]``."""
+        self.world_model.fit_normalizers(*self._transitions(tensordict))
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        keys = self.tensor_keys
         wm = self.world_model
-        obs, action, next_obs = self._transitions(tensordict)
-        if wm.reward_model is not None:
-            reward = tensordict.get(keys.reward).reshape(-1)
-            check_finite("rewards", reward)
+        obs, action, next_obs, reward = self._transitions(tensordict)
         if not wm.normalizers_fitted:
-            wm.fit_normalizers(obs, action, next_obs)
+            wm.fit_normalizers(obs, action, next_obs, reward)
         ensemble = wm.ensemble
         actions = wm.scale_action(action)
         rows = th.arange(obs.shape[0], device=obs.device)
