@@ -109,9 +109,38 @@ class TestEFELoss:
         for key in out_nd.keys(True, True):
             th.testing.assert_close(out_nd[key], out_flat[key])
 
+    def test_parameters_are_the_actors_only(self, make_world_model):
+        # TorchRL's idiom Adam(loss.parameters()) must never hand the optimiser the frozen world model.
+        wm = make_world_model(action_spec=SPEC)
+        actor, _ = _actor()
+        loss = EFELoss(actor, wm, horizon=3)
+        assert {id(p) for p in loss.parameters()} == {id(p) for p in actor.parameters()}
+        assert all(key.startswith("actor_network.") for key in loss.state_dict())
+        before = {k: v.clone() for k, v in wm.state_dict().items()}
+        optim = th.optim.Adam(loss.parameters(), lr=0.1)
+        for _ in range(3):
+            optim.zero_grad()
+            loss(_obs(8))["loss_actor"].backward()
+            optim.step()
+        for key, value in wm.state_dict().items():
+            th.testing.assert_close(value, before[key])
+        assert loss.world_model is wm
+
+    def test_make_value_estimator_says_what_to_do(self, make_world_model):
+        from torchrl.objectives.utils import ValueEstimators
+
+        from torchrl_aif import EnsembleModelLoss
+
+        wm = make_world_model(action_spec=SPEC)
+        with pytest.raises(NotImplementedError, match="horizon.*SACLoss"):
+            EFELoss(_actor()[0], wm, horizon=3).make_value_estimator(ValueEstimators.TD0)
+        with pytest.raises(NotImplementedError, match="no value estimator"):
+            EnsembleModelLoss(wm).make_value_estimator()
+
     def test_state_dict_round_trip(self, make_world_model):
-        loss = EFELoss(_actor()[0], make_world_model(action_spec=SPEC), horizon=3)
-        other = EFELoss(_actor()[0], make_world_model(action_spec=SPEC), horizon=3)
+        wm = make_world_model(action_spec=SPEC)
+        loss = EFELoss(_actor()[0], wm, horizon=3)
+        other = EFELoss(_actor()[0], wm, horizon=3)  # the state dict is the actor's: same world model
         other.load_state_dict(loss.state_dict())
         td = _obs(5)
         th.manual_seed(8)

@@ -3,7 +3,7 @@
 The score of the actor's policy from a start state is the objective of eq. 3.13-3.18, summed over H
 imagined steps, with the actor acting at every imagined state. Each step is :func:`aif_core.imagine_step`
 (the particle's next state is a reparameterised draw from the members' mixture, so the score is
-differentiable in the actions); the world model's parameters are detached, so only the actor learns.
+differentiable in the actions); the world model is held out of the graph, so only the actor learns.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from tensordict.nn import TensorDictModuleBase, dispatch
 from tensordict.utils import NestedKey
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import LossModule
+from torchrl.objectives.utils import ValueEstimators, hold_out_net
 
 from aif_core import Objective, imagine_step
 from aif_core.validation import check_int, warn_pointless
@@ -36,8 +37,21 @@ class EFELoss(LossModule):
     ``objective="reward"``, ``extrinsic_value`` is the imagined return.
 
     The actor must read the observation key and write the action key, in the env's action units and within
-    the world model's action bounds (e.g. a TanhNormal ``ProbabilisticActor``). The world model's parameters
-    get no gradient from ``loss_actor``: they are detached for the rollout.
+    the world model's action bounds (e.g. a TanhNormal ``ProbabilisticActor``).
+
+    **The world model is frozen here**, as TorchRL's ``DreamerActorLoss`` treats its value model: it is
+    kept out of the loss' submodules, so ``loss.parameters()`` (hence ``Adam(loss.parameters())``) and
+    ``loss.state_dict()`` hold the actor's alone, and it is held out of the graph during the rollout
+    (``hold_out_net``), so ``loss_actor`` gives it no gradient. Train it with
+    :class:`~torchrl_aif.EnsembleModelLoss`, and move and save it on its own (``loss.to(device)`` moves
+    only the actor).
+
+    **No value estimator**: the score is the undiscounted sum of the objective over ``horizon`` imagined
+    steps, with no critic to bootstrap from, so :meth:`make_value_estimator` raises
+    ``NotImplementedError``. Set ``horizon`` for how far the actor looks; for a return beyond it, train a
+    critic with a TorchRL value loss (e.g. ``SACLoss`` on the replay buffer) and plan with
+    :class:`~torchrl_aif.EFEPlanner` (``policy_prior=actor``), or use SB3's ``CHI`` with
+    ``terminal_value=True``, which adds the critic's value of the imagined final state.
 
     Args:
         actor_network (TensorDictModuleBase): the actor.
@@ -60,6 +74,8 @@ class EFELoss(LossModule):
         ...     torch.nn.Sequential(torch.nn.Linear(3, 1), torch.nn.Tanh()), ["observation"], ["action"]
         ... )
         >>> loss = EFELoss(actor, world_model, objective="feef", horizon=5)
+        >>> [name for name, _ in loss.named_parameters()]  # the actor's only: Adam(loss.parameters()) is safe
+        ['actor_network.module.0.weight', 'actor_network.module.0.bias']
         >>> out = loss(TensorDict({"observation": torch.randn(16, 3)}, [16]))
         >>> sorted(out.keys())
         ['epistemic_value', 'extrinsic_value', 'loss_actor']
@@ -83,6 +99,9 @@ class EFELoss(LossModule):
     default_keys = _AcceptedKeys
     out_keys = ["loss_actor", "extrinsic_value", "epistemic_value"]
 
+    actor_network: TensorDictModuleBase
+    world_model: EnsembleWorldModel
+
     def __init__(
         self,
         actor_network: TensorDictModuleBase,
@@ -102,7 +121,9 @@ class EFELoss(LossModule):
         check_int("n_particles", n_particles)
         warn_pointless(objective, world_model.ensemble.ensemble_size)
         self.actor_network = actor_network
-        self.world_model = world_model
+        # Not a submodule (DreamerActorLoss' convention for its frozen value model): the loss' parameters,
+        # state dict and device moves are the actor's alone.
+        self.__dict__["world_model"] = world_model
         self.objective = objective
         self.horizon = horizon
         self.n_particles = n_particles
@@ -125,6 +146,19 @@ class EFELoss(LossModule):
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         self._set_in_keys()
 
+    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams) -> None:
+        """Not supported: the loss sums the objective over ``horizon`` imagined steps and has no critic.
+
+        Raises:
+            NotImplementedError: always; the message says what to use instead (see the class docstring).
+        """
+        raise NotImplementedError(
+            "EFELoss has no value estimator: its score is the sum of the objective over `horizon` imagined "
+            "steps, with no critic. Set `horizon` for how far the actor looks; for returns beyond it, train "
+            "a critic with a TorchRL value loss (e.g. SACLoss) and plan with EFEPlanner(policy_prior=actor), "
+            "or use sb3_aif.CHI(terminal_value=True)."
+        )
+
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         keys = self.tensor_keys
@@ -134,10 +168,9 @@ class EFELoss(LossModule):
         states = obs.repeat_interleave(self.n_particles, 0)
         extrinsic = th.zeros(states.shape[0], device=states.device, dtype=states.dtype)
         epistemic = th.zeros_like(extrinsic)
-        # Detached model parameters: the score is differentiable in the actions (and so in the actor's
-        # parameters) through the model, but never trains the model.
-        frozen = TensorDict.from_module(wm).detach()
-        with frozen.to_module(wm), set_exploration_type(ExplorationType.RANDOM):
+        # The model held out: the score is differentiable in the actions (and so in the actor's parameters)
+        # through the model, but never trains the model.
+        with hold_out_net(wm), set_exploration_type(ExplorationType.RANDOM):
             for _ in range(self.horizon):
                 td = TensorDict({keys.observation: states}, batch_size=states.shape[:1])
                 action = self.actor_network(td).get(keys.action)

@@ -15,6 +15,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import dispatch
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
+from torchrl.objectives.utils import ValueEstimators
 
 from aif_core import bootstrap_indices, check_finite, ensemble_loss, reward_loss
 from aif_core.training import LOGVAR_BOUND_WEIGHT
@@ -37,6 +38,8 @@ class EnsembleModelLoss(LossModule):
     **Normalisers**: the input and target statistics are fitted by :meth:`fit_normalizers` (call it on the
     whole replay buffer before each round of training, as PETS does); if they were never fitted, the first
     forward call fits them on its batch. Refitting changes what the weights mean, so do it between rounds.
+
+    A model loss estimates no value: :meth:`make_value_estimator` raises ``NotImplementedError``.
 
     The keys (see ``_AcceptedKeys``) start as the world model's own and can be changed with ``set_keys``.
     Any NaN or inf in the observations, actions, next observations or rewards of a batch raises
@@ -136,7 +139,21 @@ class EnsembleModelLoss(LossModule):
         # No value estimator: only refresh the input keys.
         self._set_in_keys()
 
-    def _transitions(self, tensordict: TensorDictBase) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor | None]:
+    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams) -> None:
+        """Not supported: a model loss fits the world model by maximum likelihood and estimates no value.
+
+        Raises:
+            NotImplementedError: always; the message says what to use instead.
+        """
+        raise NotImplementedError(
+            "EnsembleModelLoss fits the world model by maximum likelihood and has no value estimator; "
+            "values belong to the actor's loss (EFELoss scores `horizon` imagined steps, a TorchRL value "
+            "loss such as SACLoss trains a critic)."
+        )
+
+    def _transitions(
+        self, tensordict: TensorDictBase
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor | None]:
         """Flat (N, .) transitions and, for a learned reward model, the (N,) rewards, checked to be finite."""
         keys = self.tensor_keys
         td = tensordict.reshape(-1)
