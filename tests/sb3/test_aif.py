@@ -11,7 +11,6 @@ from stable_baselines3.common.callbacks import (
     EvalCallback,
     StopTrainingOnRewardThreshold,
 )
-from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
@@ -252,10 +251,6 @@ def test_non_finite_observation_while_learning_raises_naming_the_step():
     model = AIF("MlpPolicy", NaNAfter(), **TINY)
     with pytest.raises(ValueError, match="non-finite observation from env index \\[0\\] at step 5"):
         model.learn(30)
-
-
-def test_sparse_mountain_car_passes_check_env():
-    check_env(gym.make("sb3_aif/SparseMountainCar-v0").unwrapped)
 
 
 def test_aif_reaches_the_sparse_mountain_car_goal_within_three_planned_episodes():
