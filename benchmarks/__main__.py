@@ -41,10 +41,16 @@ def catalogue() -> str:
     return "\n".join(lines)
 
 
-def build_parser() -> argparse.ArgumentParser:
+#: Parallel jobs of ``run`` and ``quick`` alike: one per core, each with cores // jobs torch threads (one),
+#: the fastest way through a suite of small-network jobs (and how the committed results ran).
+DEFAULT_JOBS = os.cpu_count() or 1
+
+
+def build_parser(prog: str = "python -m benchmarks") -> argparse.ArgumentParser:
+    """The command line; ``prog`` names it in the help (the console script is ``sb3-aif-benchmarks``)."""
     formatter = argparse.RawDescriptionHelpFormatter
     parser = argparse.ArgumentParser(
-        prog="python -m benchmarks",
+        prog=prog,
         description="Benchmarks of the active-inference agents against SAC (resumable, one file per job).",
         epilog=catalogue(),
         formatter_class=formatter,
@@ -54,8 +60,13 @@ def build_parser() -> argparse.ArgumentParser:
     def common(p: argparse.ArgumentParser) -> None:
         p.add_argument("--results-dir", type=Path, default=DEFAULT_RESULTS, help="root of the results tree")
 
-    def running(p: argparse.ArgumentParser, jobs: int = 1) -> None:
-        p.add_argument("--jobs", type=int, default=jobs, help=f"parallel worker processes (default {jobs})")
+    def running(p: argparse.ArgumentParser) -> None:
+        p.add_argument(
+            "--jobs",
+            type=int,
+            default=DEFAULT_JOBS,
+            help=f"parallel worker processes (default: one per core, {DEFAULT_JOBS} here)",
+        )
         p.add_argument(
             "--threads", type=int, default=None, help="torch threads per job (default cores // jobs)"
         )
@@ -92,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     quick = sub.add_parser("quick", help="run the quick suite (profile cpu), then print and write its report")
     quick.add_argument("--profile", default="cpu", help="profile name (default cpu)")
-    running(quick, jobs=os.cpu_count() or 1)
+    running(quick)
     common(quick)
     return parser
 
@@ -182,8 +193,9 @@ def report(results_dir: Path, suite: str | None, profile: str | None, echo: bool
     return 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+def main(argv: Sequence[str] | None = None, prog: str = "python -m benchmarks") -> int:
+    """Parse ``argv`` (default ``sys.argv[1:]``) and run the command; return the exit status."""
+    parser = build_parser(prog)
     args = parser.parse_args(argv)
     if args.command == "report":
         return report(args.results_dir, args.suite, args.profile)

@@ -304,6 +304,18 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfAIF:
+        """Collect ``total_timesteps`` env steps, fitting the models and planning every action (see the
+        class docstring).
+
+        :param total_timesteps: env steps to collect.
+        :param callback: SB3 callback(s) called at every step.
+        :param log_interval: episodes between log dumps (1: every episode, as for ``CHI`` and
+            ``DiscreteAIF``).
+        :param tb_log_name: name of the TensorBoard run.
+        :param reset_num_timesteps: start the step count (and a new TensorBoard run) from zero.
+        :param progress_bar: show a tqdm/rich progress bar.
+        :return: the trained model.
+        """
         return super().learn(
             total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar
         )

@@ -477,11 +477,22 @@ class CHI(PlannedActing, SAC):
         self: SelfCHI,
         total_timesteps: int,
         callback: MaybeCallback = None,
-        log_interval: int = 4,
+        log_interval: int = 1,
         tb_log_name: str = "CHI",
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfCHI:
+        """SAC's ``learn``, with planned actions (see the class docstring).
+
+        :param total_timesteps: env steps to collect.
+        :param callback: SB3 callback(s) called at every step.
+        :param log_interval: episodes between log dumps. 1, as for ``AIF`` and ``DiscreteAIF`` (SAC's
+            default is 4): a planning agent's episodes are few and slow, and with 4 a short run logs nothing.
+        :param tb_log_name: name of the TensorBoard run.
+        :param reset_num_timesteps: start the step count (and a new TensorBoard run) from zero.
+        :param progress_bar: show a tqdm/rich progress bar.
+        :return: the trained model.
+        """
         return super().learn(
             total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar
         )
