@@ -1,9 +1,14 @@
 """Reports: markdown tables headed by what ran, and learning-curve PNGs, from the job files.
 
 Per (task, algorithm) every finished seed gives one number per statistic (its mean return per episode,
-its success rate, ...); the table shows their mean ± sample std over seeds, and for the return also the
-interquartile mean with a 95% percentile-bootstrap interval over seeds. Unfinished jobs are listed, not
-counted.
+its success rate, ...); the table shows their mean ± sample std over seeds, and for the return the
+interquartile mean and for the success rate the mean, each with rliable's 95% stratified-bootstrap interval
+and the number of seeds behind it. Unfinished jobs are listed, not counted.
+
+The curves are drawn against env steps on a grid common to the seeds: a successful agent gets more,
+shorter episodes, so averaging by episode number would average a shrinking set of seeds. At each grid
+point every seed contributes the value of its last episode finished by then, and points that not every
+seed has reached are left out, so each point holds all the seeds its legend counts.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import numpy as np
 
 from benchmarks import ch4_report, store
 from benchmarks.claims import Verdict, claims_markdown, evaluate
-from benchmarks.stats import bootstrap_ci, iqm, mean_std
+from benchmarks.stats import BOOTSTRAP_REPS, interval, mean_std
 from benchmarks.store import JobRecords
 
 REPORT_NAME = "report.md"
@@ -89,7 +94,7 @@ def table_rows(by_algorithm: dict[str, list[SeedSummary]]) -> list[dict[str, str
     for algorithm, seeds in by_algorithm.items():
         seeds = sorted(seeds, key=lambda s: s.seed)
         returns = [s.mean_return for s in seeds]
-        low, high = bootstrap_ci(returns)
+        success = [s.success_rate for s in seeds if s.success_rate is not None]
         rows.append(
             {
                 "algorithm": algorithm,
@@ -97,8 +102,9 @@ def table_rows(by_algorithm: dict[str, list[SeedSummary]]) -> list[dict[str, str
                 "episodes": ", ".join(str(s.episodes) for s in seeds),
                 "first success (episode, per seed)": ", ".join(_first_success(s) for s in seeds),
                 "return / episode": _pm(returns),
-                "IQM [95% CI]": f"{iqm(returns):.2f} [{low:.2f}, {high:.2f}]",
-                "success rate": _pm([s.success_rate for s in seeds]),
+                "return IQM [95% CI] (n seeds)": str(interval(returns)),
+                "success rate": _pm(success),
+                "success rate [95% CI] (n seeds)": str(interval(success, "mean")) if success else "–",
                 "final coverage": _pm([s.final_coverage for s in seeds]),
                 "plan ms / step": _pm([s.plan_time_ms for s in seeds], ".1f"),
                 "wall time s": _pm([s.wall_time for s in seeds], ".0f"),
@@ -162,8 +168,10 @@ def header(suite: str, profile: str, jobs: list[JobRecords]) -> str:
             f"{d} x {t}" for d, t in _unique([(s.get("device"), s.get("torch_threads")) for s in starts])
         ),
         "- statistics over seeds: each seed's mean return per episode, its success rate etc.; "
-        "mean ± sample std; IQM = interquartile mean (mean of the middle 50%, = mean for < 4 seeds) "
-        "with a 95% percentile bootstrap interval (2000 resamples of the seeds); episodes numbered from 1",
+        "mean ± sample std; IQM = interquartile mean (mean of the middle 50%, = mean for < 4 seeds); "
+        f"95% intervals from rliable's stratified bootstrap over seeds ({BOOTSTRAP_REPS} resamples), "
+        "n = the seeds behind each (n seeds have only C(2n-1, n) distinct resamples: 10 for 3, 126 for 5, "
+        "so intervals of fewer than 5 seeds say little); episodes numbered from 1",
     ]
     return "\n".join(lines) + "\n\n"
 
@@ -204,83 +212,121 @@ def task_section(task: str, jobs: list[JobRecords]) -> str:
     return "\n".join(lines)
 
 
-def curve(
-    jobs: list[JobRecords], key: str
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Episode numbers where some seed recorded ``key``, the mean env steps at each, and the mean, min and
-    max over the seeds that recorded ``key`` in that episode (planner statistics start at episode 2)."""
-    by_episode: dict[int, list[tuple[float, float]]] = defaultdict(list)
-    for j in jobs:
-        for e in j.episodes:
-            if key in e:
-                by_episode[e["episode"]].append((e["env_steps"], e[key]))
-    episodes = np.array(sorted(by_episode), dtype=int)
-    steps = np.array([np.mean([x for x, _ in by_episode[i]]) for i in episodes])
-    values = [[y for _, y in by_episode[i]] for i in episodes]
-    mean = np.array([np.mean(v) for v in values])
-    return episodes, steps, mean, np.array([min(v) for v in values]), np.array([max(v) for v in values])
-
-
-#: Rows of the curves figure: (record key, x axis); a row appears when some job recorded the key.
-CURVE_ROWS = (
-    ("return", "episode"),
-    ("return", "env steps"),
-    ("coverage", "episode"),
-    ("maze_coverage", "episode"),
-    ("plan_amortised_std", "episode"),
-    ("plan_kl_init_final", "episode"),
-    ("plan_iterations", "episode"),
+#: Curve panels: (record key, axis label, the quantity is never negative). ``success`` is the share of
+#: successful episodes so far; a panel appears where its values vary.
+CURVE_KEYS = (
+    ("return", "episode return", False),
+    ("success", "success rate (episodes so far)", True),
+    ("coverage", "state coverage (share of grid cells visited)", True),
+    ("maze_coverage", "maze coverage (share of free cells visited)", True),
+    ("plan_amortised_std", "CHI prior: actor's action std", True),
+    ("plan_kl_init_final", "KL(initial ‖ final plan) per step", True),
+    ("plan_iterations", "planner iterations per step", True),
 )
 
 #: Keys plotted on a symmetric log scale: a collapsed plan makes KL(initial || final) span many decades.
 LOG_SCALE_KEYS = frozenset({"plan_kl_init_final"})
 
+#: Points of the common env-step grid of a task's curves.
+GRID_POINTS = 60
+
+
+def seed_curve(job: JobRecords, key: str) -> tuple[np.ndarray, np.ndarray]:
+    """The env steps at the end of each episode that has ``key``, and its value (for ``"success"``: the
+    share of successful episodes up to that one)."""
+    if key == "success":
+        eps = [e for e in job.episodes if e.get("success") is not None]
+        flags = np.array([bool(e["success"]) for e in eps], dtype=np.float64)
+        values = np.cumsum(flags) / np.arange(1, flags.size + 1)
+    else:
+        eps = [e for e in job.episodes if key in e]
+        values = np.array([e[key] for e in eps], dtype=np.float64)
+    return np.array([e["env_steps"] for e in eps], dtype=np.float64), values
+
+
+def grid_curve(jobs: list[JobRecords], key: str, grid: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Grid points that every seed has reached, and the mean, min and max over the seeds there.
+
+    Each seed's value at a grid point is that of its last episode finished by then (a step function).
+    """
+    columns = []
+    for job in jobs:
+        steps, values = seed_curve(job, key)
+        index = np.searchsorted(steps, grid, side="right") - 1
+        columns.append(np.where(index >= 0, values[np.maximum(index, 0)] if values.size else np.nan, np.nan))
+    table = np.array(columns).reshape(len(jobs), grid.size)
+    full = ~np.isnan(table).any(axis=0)
+    table = table[:, full]
+    return grid[full], table.mean(axis=0), table.min(axis=0), table.max(axis=0)
+
+
+def _panels(jobs: list[JobRecords]) -> list[tuple[str, str, bool]]:
+    """The curve panels of a task: keys recorded with more than one value. A return that is the 0/1
+    success indicator is left to the success-rate panel."""
+    panels = []
+    for key, label, non_negative in CURVE_KEYS:
+        values = {v for j in jobs for v in seed_curve(j, key)[1].tolist()}
+        if len(values) < 2:
+            continue  # not recorded, or constant (a reward-free task's return)
+        if key == "return" and values <= {0.0, 1.0} and any(seed_curve(j, "success")[0].size for j in jobs):
+            continue
+        panels.append((key, label, non_negative))
+    return panels
+
 
 def plot_curves(by_task: dict[str, list[JobRecords]], path: Path, title: str) -> None:
-    """Return per episode and per env step, coverage (state grid, maze) and CHI's planner statistics,
-    where recorded: mean over seeds with a min-max band; a dotted line marks a goal change."""
+    """One column per task, one panel per quantity that varies: the mean over seeds against env steps on
+    a common grid, a min-max band, the seed count in the legend; a dotted line marks a goal change."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    recorded = {k for js in by_task.values() for j in js for e in j.episodes for k in e}
-    rows = [(k, x) for k, x in CURVE_ROWS if k in recorded]
+    finished = {task: [j for j in jobs if j.finished] for task, jobs in sorted(by_task.items())}
+    panels = {task: _panels(jobs) for task, jobs in finished.items()}
+    n_rows = max((len(p) for p in panels.values()), default=0) or 1
     fig, axes = plt.subplots(
-        len(rows), len(by_task), figsize=(5 * len(by_task), 3.2 * len(rows)), squeeze=False
+        n_rows, len(finished) or 1, figsize=(5.2 * max(len(finished), 1), 3.9 * n_rows), squeeze=False
     )
-    for col, (task, jobs) in enumerate(sorted(by_task.items())):
+    for col, (task, jobs) in enumerate(finished.items()):
         by_algorithm: dict[str, list[JobRecords]] = defaultdict(list)
         for j in jobs:
-            if j.finished:
-                by_algorithm[j.start["algorithm"]].append(j)
-        changes = {(j.start.get("env_kwargs") or {}).get("goal_change_episode") for j in jobs if j.start}
-        for row, (key, x_axis) in enumerate(rows):
-            ax, drawn = axes[row][col], False
-            for algorithm, algo_jobs in sorted(by_algorithm.items()):
-                episodes, steps, mean, low, high = curve(algo_jobs, key)
-                if episodes.size == 0:
-                    continue
-                x = steps if x_axis == "env steps" else episodes
-                (line,) = ax.plot(x, mean, marker="o", ms=3, label=f"{algorithm} ({len(algo_jobs)} seeds)")
-                ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2, lw=0)
-                drawn = True
-            if not drawn:
+            by_algorithm[j.start["algorithm"]].append(j)
+        budget = max(j.start["total_timesteps"] for j in jobs)
+        grid = np.linspace(0, budget, GRID_POINTS + 1)[1:]
+        changes = {
+            (j.start.get("env_kwargs") or {}).get("goal_change_episode", 0) * j.start["decisions_per_episode"]
+            for j in jobs
+        } - {0}
+        for row in range(n_rows):
+            ax = axes[row][col]
+            if row >= len(panels[task]):
                 ax.axis("off")
                 continue
-            for change in changes - {None}:
-                if x_axis == "episode":
-                    ax.axvline(change + 0.5, color="k", ls=":", lw=1)
-            ax.set_title(f"{task}: {key}")
-            ax.set_xlabel(x_axis)
-            ax.set_ylabel(key)
+            key, label, non_negative = panels[task][row]
+            for algorithm, algo_jobs in sorted(by_algorithm.items()):
+                x, mean, low, high = grid_curve(algo_jobs, key, grid)
+                if x.size == 0:
+                    continue
+                (line,) = ax.plot(x, mean, lw=1.5, label=f"{algorithm} ({len(algo_jobs)} seeds)")
+                ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2, lw=0)
+            for change in changes:
+                ax.axvline(change, color="k", ls=":", lw=1, label="goal moves")
+            ax.set_title(task.replace("_", " "))
+            ax.set_xlabel("env steps (agent decisions)")
+            ax.set_ylabel(label)
             if key in LOG_SCALE_KEYS:
                 ax.set_yscale("symlog", linthresh=1.0)
+            if non_negative:
+                ax.set_ylim(bottom=0.0)
+            if key == "success":
+                ax.set_ylim(top=1.02)
+            ax.set_xlim(0, budget)
             ax.grid(alpha=0.3)
-            ax.legend(fontsize=8)
-    fig.suptitle(f"{title} (mean over seeds, band: min-max)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+            ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2, frameon=False)
+    fig.suptitle(f"{title}: mean over seeds (every point holds all of them), band: min-max over seeds")
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.45 / fig.get_figheight()))  # room for the title
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
 
 

@@ -1,10 +1,22 @@
-"""Aggregate statistics over seeds, numpy only: mean and std, interquartile mean, bootstrap interval."""
+"""Aggregate statistics over seeds: mean and std, and rliable's IQM and mean with stratified-bootstrap
+intervals (Agarwal et al. 2021, *Deep RL at the edge of the statistical precipice*).
+
+With n seeds a bootstrap has only C(2n - 1, n) distinct resamples (10 for 3 seeds, 126 for 5), and the
+IQM of fewer than 4 values is their mean, so every interval is reported with its n.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
+from rliable import library as rly
+from rliable import metrics
+
+#: Bootstrap resamples of every interval; the generator is seeded so reports are reproducible.
+BOOTSTRAP_REPS = 2000
 
 
 def mean_std(values: Sequence[float]) -> tuple[float, float]:
@@ -13,35 +25,35 @@ def mean_std(values: Sequence[float]) -> tuple[float, float]:
     return float(x.mean()), float(x.std(ddof=1)) if x.size > 1 else 0.0
 
 
-def iqm(values: np.ndarray | Sequence[float], axis: int = -1) -> np.ndarray | float:
-    """Interquartile mean: the mean after cutting floor(n / 4) values from each end (rliable's
-    definition, ``scipy.stats.trim_mean(x, 0.25)``). With fewer than 4 values it is the mean."""
-    x = np.sort(np.asarray(values, dtype=np.float64), axis=axis)
-    n = x.shape[axis]
-    cut = n // 4
-    result = np.take(x, np.arange(cut, n - cut), axis=axis).mean(axis=axis)
-    return float(result) if np.ndim(result) == 0 else result
+@dataclass(frozen=True)
+class Interval:
+    """A point estimate over seeds with its 95% interval, and the number of seeds behind it."""
+
+    estimate: float
+    low: float
+    high: float
+    n: int
+
+    def __str__(self) -> str:
+        return f"{self.estimate:.2f} [{self.low:.2f}, {self.high:.2f}] (n={self.n})"
 
 
-def bootstrap_ci(
-    values: Sequence[float],
-    statistic: Callable[..., np.ndarray | float] = iqm,
-    n_resamples: int = 2000,
-    confidence: float = 0.95,
-    seed: int = 0,
-) -> tuple[float, float]:
-    """Percentile bootstrap interval of ``statistic`` over resamples (with replacement) of the seeds.
+def interval(values: Sequence[float], statistic: str = "iqm", seed: int = 0) -> Interval:
+    """rliable's point estimate and 95% percentile interval of a stratified bootstrap over the seeds.
 
-    :param values: one value per seed.
-    :param statistic: vectorised statistic taking ``axis=-1``.
-    :param n_resamples: bootstrap resamples.
-    :param confidence: coverage of the interval.
-    :param seed: seed of the resampling generator, so reports are reproducible.
+    :param values: one value per seed (a single task, so the strata are that task's runs).
+    :param statistic: ``"iqm"`` (interquartile mean) or ``"mean"``.
+    :param seed: seed of the resampling generator.
     """
-    x = np.asarray(values, dtype=np.float64)
-    rng = np.random.default_rng(seed)
-    resamples = x[rng.integers(0, x.size, size=(n_resamples, x.size))]
-    stats = np.asarray(statistic(resamples, axis=-1))
-    alpha = (1.0 - confidence) / 2
-    low, high = np.quantile(stats, [alpha, 1.0 - alpha])
-    return float(low), float(high)
+    aggregate = {"iqm": metrics.aggregate_iqm, "mean": metrics.aggregate_mean}[statistic]
+    scores = {"x": np.asarray(values, dtype=np.float64).reshape(-1, 1)}  # (runs, tasks)
+    with warnings.catch_warnings():
+        # rliable hands arch a RandomState, which arch deprecates; the numbers are the same.
+        warnings.simplefilter("ignore", FutureWarning)
+        point, bounds = rly.get_interval_estimates(
+            scores,
+            lambda x: np.array([aggregate(x)]),
+            reps=BOOTSTRAP_REPS,
+            random_state=np.random.RandomState(seed),
+        )
+    return Interval(float(point["x"][0]), float(bounds["x"][0, 0]), float(bounds["x"][1, 0]), len(values))

@@ -9,8 +9,9 @@ import pytest
 
 from benchmarks import store
 from benchmarks.__main__ import main
-from benchmarks.report import summarise_seed
-from benchmarks.stats import bootstrap_ci, iqm, mean_std
+from benchmarks.report import _panels, grid_curve, summarise_seed
+from benchmarks.stats import interval, mean_std
+from benchmarks.store import JobRecords
 
 # (algorithm, seed) -> per-episode (return, success); 1-based episodes.
 SYNTHETIC = {
@@ -60,12 +61,15 @@ def test_report_tables_and_png(results_dir: Path) -> None:
     assert "2 finished, 2 unfinished" in text and "commit: unknown (no git)" in text
     row = next(line for line in text.splitlines() if line.startswith("| aif"))
     cells = [c.strip() for c in row.strip("|").split("|")]
-    # seeds | episodes | first success | return/episode | IQM [CI] | success | coverage | plan | wall
+    # seeds | episodes | first success | return/episode | IQM [CI] (n) | success | success [CI] (n) |
+    # coverage | plan | wall
     assert cells[1:4] == ["0, 1", "3, 3", "2, 3"]
     per_seed = [2 / 3, 1 / 3]
     assert cells[4] == f"{np.mean(per_seed):.2f} ± {np.std(per_seed, ddof=1):.2f}"
-    assert cells[5] == "0.50 [0.33, 0.67]"  # two seeds: the bootstrap spans their values
-    assert cells[7] == "0.30 ± 0.00" and cells[8] == "5.0 ± 0.0"
+    assert cells[5] == "0.50 [0.33, 0.67] (n=2)"  # two seeds: the bootstrap spans their values
+    assert cells[7] == "0.50 [0.33, 0.67] (n=2)"  # success rates 2/3 and 1/3
+    assert cells[8] == "0.30 ± 0.00" and cells[9] == "5.0 ± 0.0"
+    assert "intervals of fewer than 5 seeds say little" in text
     assert not any(line.startswith("| sac") for line in text.splitlines())  # unfinished: not counted
     assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -92,20 +96,50 @@ def test_summarise_seed_first_success_and_plan_time(results_dir: Path) -> None:
     assert s.plan_time_ms == 5.0 and s.final_coverage == pytest.approx(0.3)
 
 
-def test_iqm_hand_computed() -> None:
-    # 8 values: drop the 2 lowest and 2 highest, mean of the middle four.
-    assert iqm([10, 1, 7, 3, 100, 5, -50, 4]) == pytest.approx((3 + 4 + 5 + 7) / 4)
-    assert iqm([1.0, 2.0, 6.0]) == pytest.approx(3.0)  # fewer than 4: the mean
-    assert np.allclose(iqm(np.array([[0, 1, 2, 9], [4, 4, 4, 4]]), axis=-1), [1.5, 4.0])
-
-
-def test_bootstrap_hand_computed() -> None:
-    # Resamples of two seeds {a, b} have means a, (a+b)/2, b with probability 1/4, 1/2, 1/4: the 2.5% and
-    # 97.5% quantiles are a and b. A constant sample has a zero-width interval.
-    assert bootstrap_ci([1.0, 3.0]) == (1.0, 3.0)
-    assert bootstrap_ci([2.0, 2.0, 2.0]) == (2.0, 2.0)
-    low, high = bootstrap_ci([0.0, 1.0, 2.0, 3.0, 4.0], statistic=np.mean, n_resamples=20000)
+def test_rliable_intervals_hand_computed() -> None:
+    # 8 values: rliable's IQM drops the 2 lowest and 2 highest and means the middle four.
+    assert interval([10, 1, 7, 3, 100, 5, -50, 4]).estimate == pytest.approx((3 + 4 + 5 + 7) / 4)
+    assert interval([1.0, 2.0, 6.0]).estimate == pytest.approx(3.0)  # fewer than 4: the mean
+    # Resamples of two seeds {a, b} have means a, (a+b)/2, b: the 95% interval is [a, b].
+    two = interval([1.0, 3.0], "mean")
+    assert (two.estimate, two.low, two.high, two.n) == (2.0, 1.0, 3.0, 2)
+    assert str(interval([2.0, 2.0, 2.0])) == "2.00 [2.00, 2.00] (n=3)"
+    wide = interval([0.0, 1.0, 2.0, 3.0, 4.0], "mean")
     # Normal approximation of the mean's bootstrap: sd = population std / sqrt(n) = sqrt(2 / 5).
-    assert low == pytest.approx(2.0 - 1.96 * np.sqrt(0.4), abs=0.1)
-    assert high == pytest.approx(2.0 + 1.96 * np.sqrt(0.4), abs=0.1)
+    assert wide.low == pytest.approx(2.0 - 1.96 * np.sqrt(0.4), abs=0.15)
+    assert wide.high == pytest.approx(2.0 + 1.96 * np.sqrt(0.4), abs=0.15)
     assert mean_std([1.0, 3.0]) == (2.0, pytest.approx(np.sqrt(2.0)))
+
+
+def _job(seed: int, episodes: list[dict]) -> JobRecords:
+    start = dict(seed=seed, algorithm="aif", total_timesteps=100, decisions_per_episode=20)
+    return JobRecords(path=Path(f"seed{seed}.jsonl"), start=start, episodes=episodes, done={"env_steps": 100})
+
+
+def test_curves_on_a_common_step_grid_keep_every_seed() -> None:
+    # Seed 0 succeeds: 10 short episodes; seed 1 runs 5 full ones. By episode number, episodes 6-10 would
+    # hold seed 0 alone and the coverage mean would fall from 0.75 to 0.5 (never falling within a seed).
+    fast = _job(0, [dict(episode=i, env_steps=10 * i, coverage=0.5) for i in range(1, 11)])
+    slow = _job(1, [dict(episode=i, env_steps=20 * i, coverage=0.2 * i) for i in range(1, 6)])
+    grid = np.linspace(0, 100, 11)[1:]
+    x, mean, low, high = grid_curve([fast, slow], "coverage", grid)
+    np.testing.assert_allclose(x, grid[1:])  # step 10: seed 1 has no finished episode yet, left out
+    np.testing.assert_allclose(mean, [0.35, 0.35, 0.45, 0.45, 0.55, 0.55, 0.65, 0.65, 0.75])
+    assert np.all(np.diff(mean) >= 0)
+    np.testing.assert_allclose(low, [0.2, 0.2, 0.4, 0.4, 0.5, 0.5, 0.5, 0.5, 0.5])
+    np.testing.assert_allclose(high, [0.5, 0.5, 0.5, 0.5, 0.6, 0.6, 0.8, 0.8, 1.0])
+
+
+def test_success_curve_is_the_share_of_episodes_so_far() -> None:
+    job = _job(0, [dict(episode=i, env_steps=25 * i, success=s, **{"return": float(s)})
+                   for i, s in enumerate([False, True, True, False], 1)])  # fmt: skip
+    x, mean, _, _ = grid_curve([job], "success", np.array([25.0, 50.0, 75.0, 100.0]))
+    np.testing.assert_allclose(mean, [0.0, 0.5, 2 / 3, 0.5])
+    # A 0/1 return is the success indicator: the success-rate panel alone shows it.
+    assert [key for key, _, _ in _panels([job])] == ["success"]
+
+
+def test_constant_and_reward_free_panels_are_left_out() -> None:
+    episodes = [dict(episode=i, env_steps=20 * i, maze_coverage=0.1 * i, plan_iterations=4.0,
+                     **{"return": 0.0}) for i in range(1, 6)]  # fmt: skip
+    assert [key for key, _, _ in _panels([_job(0, episodes)])] == ["maze_coverage"]
