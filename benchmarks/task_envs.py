@@ -40,15 +40,17 @@ U_MAZE = [
 ]
 
 
+def float32_box(box: spaces.Box) -> spaces.Box:
+    """The same Box in float32."""
+    return spaces.Box(box.low.astype(np.float32), box.high.astype(np.float32), dtype=np.float32)
+
+
 class Float32Observation(gym.ObservationWrapper):
     """Cast a Box observation to float32 (dm_control reports float64)."""
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
-        box = env.observation_space
-        self.observation_space = spaces.Box(
-            box.low.astype(np.float32), box.high.astype(np.float32), dtype=np.float32
-        )
+        self.observation_space = float32_box(env.observation_space)
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
         return np.asarray(observation, dtype=np.float32)
@@ -59,10 +61,7 @@ class Float32Action(gym.ActionWrapper):
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
-        box = env.action_space
-        self.action_space = spaces.Box(
-            box.low.astype(np.float32), box.high.astype(np.float32), dtype=np.float32
-        )
+        self.action_space = float32_box(env.action_space)
 
     def action(self, action: np.ndarray) -> np.ndarray:
         return np.asarray(action, dtype=self.env.action_space.dtype)

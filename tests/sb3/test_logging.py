@@ -43,37 +43,19 @@ def mountain_car() -> gym.Env:
     return gym.make("sb3_aif/SparseMountainCar-v0", episode_steps=10)
 
 
+#: Tiny planners and fits; default model settings (a held-out split, a learned reward, SAC's auto entropy).
+TINY = dict(ensemble_size=2, horizon=3, n_candidates=16, n_iterations=2, n_epochs=2, seed=0)
+
+
 @pytest.mark.parametrize("name", ["AIF", "CHI", "DiscreteAIF"])
 def test_tensorboard_keys_are_the_readmes(name, tmp_path):
     tb = str(tmp_path / "tb")
     if name == "AIF":
-        model = AIF(
-            mountain_car(),
-            ensemble_size=2,
-            horizon=3,
-            n_candidates=16,
-            top_k=4,
-            n_iterations=2,
-            n_epochs=2,
-            policy_kwargs=dict(net_arch=[8], reward_net_arch=[8]),
-            tensorboard_log=tb,
-            seed=0,
-        )
+        nets = dict(net_arch=[8], reward_net_arch=[8])
+        model = AIF(mountain_car(), top_k=4, policy_kwargs=nets, tensorboard_log=tb, **TINY)
     elif name == "CHI":
-        model = CHI(
-            "MlpPolicy",
-            mountain_car(),
-            ensemble_size=2,
-            horizon=3,
-            n_candidates=16,
-            n_iterations=2,
-            n_epochs=2,
-            learning_starts=5,
-            batch_size=8,
-            policy_kwargs=NETS,
-            tensorboard_log=tb,
-            seed=0,
-        )
+        extra = dict(learning_starts=5, batch_size=8, policy_kwargs=NETS)
+        model = CHI("MlpPolicy", mountain_car(), tensorboard_log=tb, **extra, **TINY)
     else:
         model = DiscreteAIF(gym.make("FrozenLake-v1"), tensorboard_log=tb, seed=0)
     listed = readme_keys()[name]
