@@ -64,7 +64,7 @@ SUITES: dict[str, Suite] = {
             "AIF (FEEF) vs SAC on the sparse Mountain Car, a CPU-sized smoke benchmark (claim 1, SPEC §6)",
             tasks=("mountain_car",),
             algorithms=("aif", "sac"),
-            seeds=(0, 1, 2),
+            seeds=(0, 1, 2, 3, 4),  # 5: a job costs minutes, and 3 seeds give 10 bootstrap resamples
         ),
         Suite(
             "ch3",
