@@ -283,6 +283,7 @@ def plot_curves(by_task: dict[str, list[JobRecords]], path: Path, title: str) ->
     import matplotlib.pyplot as plt
 
     finished = {task: [j for j in jobs if j.finished] for task, jobs in sorted(by_task.items())}
+    finished = {task: jobs for task, jobs in finished.items() if jobs}  # a task without one: no column
     panels = {task: _panels(jobs) for task, jobs in finished.items()}
     n_rows = max((len(p) for p in panels.values()), default=0) or 1
     fig, axes = plt.subplots(

@@ -143,3 +143,13 @@ def test_constant_and_reward_free_panels_are_left_out() -> None:
     episodes = [dict(episode=i, env_steps=20 * i, maze_coverage=0.1 * i, plan_iterations=4.0,
                      **{"return": 0.0}) for i in range(1, 6)]  # fmt: skip
     assert [key for key, _, _ in _panels([_job(0, episodes)])] == ["maze_coverage"]
+
+
+def test_report_of_a_task_without_finished_jobs(results_dir: Path) -> None:
+    write_synthetic(results_dir, finished=False)
+    for aif in (results_dir / "quick" / "test" / "mountain_car" / "aif").iterdir():
+        aif.unlink()  # only the unfinished SAC jobs remain
+    assert main(["report", "--results-dir", str(results_dir)]) == 0
+    text = (results_dir / "quick" / "test" / "report.md").read_text()
+    assert "0 finished, 2 unfinished" in text and "(no finished jobs)" in text
+    assert (results_dir / "quick" / "test" / "curves.png").read_bytes()[:4] == b"\x89PNG"
