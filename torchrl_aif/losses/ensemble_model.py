@@ -15,6 +15,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import dispatch
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
+from torchrl.objectives.utils import ValueEstimators
 
 from aif_core import bootstrap_indices, check_finite, ensemble_loss, reward_loss
 from aif_core.training import LOGVAR_BOUND_WEIGHT
@@ -37,6 +38,8 @@ class EnsembleModelLoss(LossModule):
     **Normalisers**: the input and target statistics are fitted by :meth:`fit_normalizers` (call it on the
     whole replay buffer before each round of training, as PETS does); if they were never fitted, the first
     forward call fits them on its batch. Refitting changes what the weights mean, so do it between rounds.
+
+    A model loss estimates no value: :meth:`make_value_estimator` raises ``NotImplementedError``.
 
     The keys (see ``_AcceptedKeys``) start as the world model's own and can be changed with ``set_keys``.
     Any NaN or inf in the observations, actions, next observations or rewards of a batch raises
@@ -136,31 +139,45 @@ class EnsembleModelLoss(LossModule):
         # No value estimator: only refresh the input keys.
         self._set_in_keys()
 
-    def _transitions(self, tensordict: TensorDictBase) -> tuple[th.Tensor, ...]:
-        """Flat (N, .) transitions, checked to be finite."""
+    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams) -> None:
+        """Not supported: a model loss fits the world model by maximum likelihood and estimates no value.
+
+        Raises:
+            NotImplementedError: always; the message says what to use instead.
+        """
+        raise NotImplementedError(
+            "EnsembleModelLoss fits the world model by maximum likelihood and has no value estimator; "
+            "values belong to the actor's loss (EFELoss scores `horizon` imagined steps, a TorchRL value "
+            "loss such as SACLoss trains a critic)."
+        )
+
+    def _transitions(
+        self, tensordict: TensorDictBase
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor | None]:
+        """Flat (N, .) transitions and, for a learned reward model, the (N,) rewards, checked to be finite."""
         keys = self.tensor_keys
         td = tensordict.reshape(-1)
         obs, action, next_obs = td.get(keys.observation), td.get(keys.action), td.get(keys.next_observation)
         check_finite("observations", obs, next_obs)
         check_finite("actions", action)
-        return obs, action, next_obs
+        reward = None
+        if self.world_model.reward_model is not None:
+            reward = td.get(keys.reward).reshape(-1)
+            check_finite("rewards", reward)
+        return obs, action, next_obs, reward
 
     @th.no_grad()
     def fit_normalizers(self, tensordict: TensorDictBase) -> None:
-        """Fit the world model's input and target statistics to a data set (e.g. ``replay_buffer[:]``)."""
-        obs, action, next_obs = self._transitions(tensordict)
-        self.world_model.fit_normalizers(obs, action, next_obs)
+        """Fit the world model's input and target statistics (the rewards' too, for a learned reward model)
+        to a data set, e.g. ``replay_buffer[:]``."""
+        self.world_model.fit_normalizers(*self._transitions(tensordict))
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        keys = self.tensor_keys
         wm = self.world_model
-        obs, action, next_obs = self._transitions(tensordict)
-        if wm.reward_model is not None:
-            reward = tensordict.get(keys.reward).reshape(-1)
-            check_finite("rewards", reward)
+        obs, action, next_obs, reward = self._transitions(tensordict)
         if not wm.normalizers_fitted:
-            wm.fit_normalizers(obs, action, next_obs)
+            wm.fit_normalizers(obs, action, next_obs, reward)
         ensemble = wm.ensemble
         actions = wm.scale_action(action)
         rows = th.arange(obs.shape[0], device=obs.device)
