@@ -143,17 +143,34 @@ def _machine_line(machine: dict[str, Any]) -> str:
     )
 
 
+def _commit_name(commit: dict[str, Any] | None) -> str:
+    if commit is None:
+        return "unknown (no git)"
+    return f"`{commit['commit'][:12]}`" + (" (uncommitted changes)" if commit["dirty"] else " (clean)")
+
+
+def _commit_text(starts: list[dict[str, Any]]) -> str:
+    """The commit of every job: one commit for all, or each commit with the task/algorithm seeds it ran
+    (a suite's results should come from one clean commit; where they do not, the reader sees which)."""
+    groups: dict[str, dict[str, list[int]]] = defaultdict(lambda: defaultdict(list))
+    for start in starts:
+        groups[_commit_name(start.get("commit"))][f"{start['task']}/{start['algorithm']}"].append(
+            start["seed"]
+        )
+    if len(groups) == 1:
+        return f"{next(iter(groups))}, all {len(starts)} jobs"
+    return "; ".join(
+        f"{name}: "
+        + ", ".join(f"{key} seeds {','.join(map(str, sorted(seeds)))}" for key, seeds in sorted(jobs.items()))
+        for name, jobs in sorted(groups.items())
+    )
+
+
 def header(suite: str, profile: str, jobs: list[JobRecords]) -> str:
     """What ran: profile, machines, dates, commits, devices and threads, job counts."""
     starts = [j.start for j in jobs if j.start]
     finished = [j for j in jobs if j.finished]
-    commits = _unique([s.get("commit") for s in starts])
-    commit_text = ", ".join(
-        "unknown (no git)"
-        if c is None
-        else f"`{c['commit'][:12]}`" + (" (uncommitted changes)" if c["dirty"] else "")
-        for c in commits
-    )
+    commit_text = _commit_text(starts)
     began = min((s["started_at"] for s in starts), default="?")
     ended = max((j.done["finished_at"] for j in finished), default="?")
     lines = [

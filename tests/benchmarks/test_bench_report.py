@@ -153,3 +153,19 @@ def test_report_of_a_task_without_finished_jobs(results_dir: Path) -> None:
     text = (results_dir / "quick" / "test" / "report.md").read_text()
     assert "0 finished, 2 unfinished" in text and "(no finished jobs)" in text
     assert (results_dir / "quick" / "test" / "curves.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_header_names_the_commit_of_every_job() -> None:
+    from benchmarks.report import _commit_text
+
+    def start(task, algorithm, seed, sha, dirty=False):
+        return dict(task=task, algorithm=algorithm, seed=seed, commit=dict(commit=sha, dirty=dirty))
+
+    clean = "a" * 40
+    one = [start("mountain_car", "aif", s, clean) for s in range(3)]
+    assert _commit_text(one) == "`aaaaaaaaaaaa` (clean), all 3 jobs"
+    mixed = [*one, start("mountain_car", "sac", 1, "b" * 40, dirty=True), start("cup_catch", "sac", 0, clean)]
+    assert _commit_text(mixed) == (
+        "`aaaaaaaaaaaa` (clean): cup_catch/sac seeds 0, mountain_car/aif seeds 0,1,2; "
+        "`bbbbbbbbbbbb` (uncommitted changes): mountain_car/sac seeds 1"
+    )
