@@ -57,6 +57,20 @@ class CompiledStep:
                 return result
         return member_fixed_step(*args)
 
+    @classmethod
+    def for_planning(cls, compile_rollout: bool, propagation: str) -> CompiledStep | None:
+        """The step a planner passes to :func:`aif_core.score_sequences`: a compiled one with
+        ``compile_rollout`` (``ValueError`` for the mixture, whose member draws happen inside its own step,
+        so only member-fixed particles have one), else None (the eager step)."""
+        if not compile_rollout:
+            return None
+        if propagation == "mixture":
+            raise ValueError(
+                "compile_rollout compiles the step of member-fixed particles: use propagation='mean' or "
+                "'ts', or compile_rollout=False with propagation='mixture'"
+            )
+        return cls()
+
     def __reduce__(self) -> tuple[type[CompiledStep], tuple[Any, str | None]]:
         # A compiled function neither pickles nor deep-copies: a copy (save/load, TorchRL collectors)
         # compiles afresh on its first call.

@@ -103,16 +103,6 @@ def check_propagation(propagation: str, n_particles: int, n_members: int) -> Non
         )
 
 
-def check_compile_rollout(compile_rollout: bool, propagation: str) -> None:
-    """``ValueError`` for ``compile_rollout`` with the mixture: only member-fixed particles have a compiled
-    step (the mixture draws a member per particle and step, inside the step)."""
-    if compile_rollout and propagation == "mixture":
-        raise ValueError(
-            "compile_rollout compiles the step of member-fixed particles: use propagation='mean' or 'ts', or "
-            "compile_rollout=False with propagation='mixture'"
-        )
-
-
 def score_sequences(
     ensemble: GaussianEnsemble,
     reward_fn: RewardFn,

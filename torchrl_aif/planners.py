@@ -20,7 +20,7 @@ from torchrl.modules.planners import MPCPlannerBase
 
 from aif_core import CompiledStep, Objective, PlanResult, SequencePlanner, SequenceScores, score_sequences
 from aif_core.priors import amortised_prior
-from aif_core.rollout import check_compile_rollout, resolve_particles
+from aif_core.rollout import resolve_particles
 from aif_core.validation import (
     check_finite_observation,
     check_planning,
@@ -155,8 +155,7 @@ class EFEPlanner(MPCPlannerBase):
         self.objective = objective
         self.n_particles = resolve_particles(n_particles, propagation, ensemble.n_members)
         self.propagation = propagation
-        check_compile_rollout(compile_rollout, propagation)
-        self.rollout_step = CompiledStep() if compile_rollout else None
+        self.rollout_step = CompiledStep.for_planning(compile_rollout, propagation)
         self.sequence_planner = SequencePlanner(
             ensemble.action_dim,
             horizon=planning_horizon,

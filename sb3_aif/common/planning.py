@@ -8,7 +8,7 @@ from typing import Any
 import torch as th
 
 from aif_core import CompiledStep, GaussianEnsemble, Objective, RewardFn, RewardModel, score_sequences
-from aif_core.rollout import SequenceScores, ValueFn, check_compile_rollout, resolve_particles
+from aif_core.rollout import SequenceScores, ValueFn, resolve_particles
 
 #: Seed of the generator behind ``predict(..., deterministic=True)``: the same observation and weights
 #: always give the same action, also after save/load.
@@ -71,8 +71,7 @@ class ModelScoring:
         )
         self.n_particles = resolve_particles(n_particles, propagation, self.ensemble.n_members)
         self.propagation = propagation
-        check_compile_rollout(compile_rollout, propagation)
-        self.rollout_step = CompiledStep() if compile_rollout else None
+        self.rollout_step = CompiledStep.for_planning(compile_rollout, propagation)
         self.reward_net_arch = hidden_sizes(
             reward_net_arch, [200, 200], "reward_net_arch is the reward model's"
         )
