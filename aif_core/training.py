@@ -293,9 +293,10 @@ def fit_reward(
         model.reset_parameters()
     nxt = next_states if model.next_state else None
     train_idx, hold_idx = split_holdout(states.shape[0], holdout_ratio, states.device)
-    model.fit_normalizers(
-        states[train_idx], actions[train_idx], rewards[train_idx], None if nxt is None else nxt[train_idx]
-    )
+    # Statistics of all rows, held-out ones included: a sparse reward whose few non-zero rows all fall in
+    # the held-out split would otherwise leave a constant training target, its std at the normaliser's
+    # floor and held-out errors of order 1e10 in normalised units.
+    model.fit_normalizers(states, actions, rewards, nxt)
 
     def loss_of(rows: th.Tensor) -> th.Tensor:
         reached = None if nxt is None else nxt[rows]

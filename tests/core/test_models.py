@@ -14,7 +14,7 @@ from aif_core import (
     information_gain,
     score_sequences,
 )
-from aif_core.training import gaussian_nll, reward_loss
+from aif_core.training import gaussian_nll, reward_loss, split_holdout
 
 
 def test_batched_members_equal_a_loop_over_members():
@@ -118,6 +118,24 @@ def test_fits_build_their_optimizer_with_the_given_factory(linear_data):
         th.testing.assert_close(model.state_dict()[key], value)
     with pytest.raises(ValueError, match="give the weight decay to the optimizer it builds"):
         fit_ensemble(GaussianEnsemble(3, 2, 2, (8,)), states, actions, states, weight_decay=1e-4, **fit)
+
+
+def test_a_sparse_reward_held_out_keeps_a_finite_held_out_error():
+    # One rewarded row of 40, held out: the training targets are all 0. The normaliser still sees the
+    # reward's scale, so the held-out error stays of order 1 instead of (1 / 1e-6)^2 / 20.
+    states, actions = th.randn(40, 3), th.rand(40, 2)
+    rewards = th.zeros(40)
+    rewards[7] = 1.0
+
+    def holds_out_row_7(seed: int) -> bool:
+        th.manual_seed(seed)  # fit_reward's first random draw is this split (no cold start)
+        return 7 in split_holdout(40, 0.5, th.device("cpu"))[1].tolist()
+
+    model = RewardModel(3, 2, (8,))
+    th.manual_seed(next(s for s in range(100) if holds_out_row_7(s)))
+    fit = fit_reward(model, states, actions, rewards, n_epochs=5, holdout_ratio=0.5, cold_start=False)
+    assert fit.holdout_mse < 100
+    th.testing.assert_close(model.reward_normalizer.std, rewards.std().view(1))
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf")])
