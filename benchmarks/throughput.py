@@ -16,6 +16,9 @@ b. planner: ``SequencePlanner.plan`` on a Half-Cheetah-sized problem (17-d state
 c. decisions: ms per ``policy.plan`` of the cpu profile's agents as the benchmark jobs build them (AIF,
    CEM-MPC and CHI on Half-Cheetah run, AIF on Mountain Car), eager and compiled, interleaved; the compile
    time (first compiled plan minus an eager one) and the plans after which compiling pays off.
+   Then where an AIF decision's time goes: the same agents without their epistemic term, and also with a
+   reward that costs nothing, interleaved; the differences are the probe with the information gain and
+   the reward model (:func:`decision_parts`).
 d. acting: AIF on Half-Cheetah run; after one random episode and a first fit, the planning share is the
    summed plan time over the summed wall time of the acting steps (plan, env step, buffer insert),
    fits excluded. On CPU the planner of (b) takes seconds per step, so (c) uses a smaller planner
@@ -212,16 +215,9 @@ DECISION_AGENTS = (
 )
 
 
-def decision_times(
-    algorithm: str, task: str, profile: str = "cpu", plans: int = 10, device: str = "cpu"
-) -> dict[str, Any]:
-    """ms per ``policy.plan`` of a benchmark agent (untrained, built as its jobs build it), eager and with
-    the compiled step, interleaved so that a drifting machine load hits both alike.
-
-    ``compile_s`` is the first compiled plan's time less an eager plan's, compiled with inductor's caches
-    off (as on a fresh machine), and ``break_even_plans`` the plans after which the compiled path has saved
-    that time (None when it is not faster).
-    """
+def _benchmark_agent(algorithm: str, task: str, profile: str, device: str) -> tuple[Any, th.Tensor, Any]:
+    """The planning policy of a benchmark agent (untrained, built as its jobs build it), a start observation
+    and the env (to close)."""
     from benchmarks.algorithms import ALGORITHMS
     from benchmarks.profiles import PROFILES
     from benchmarks.tasks import TASKS, make_env
@@ -233,26 +229,41 @@ def decision_times(
     if hasattr(policy, "n_model_fits"):  # CHI plans only after a fit; the cost does not depend on weights
         policy.n_model_fits.fill_(1)
     obs = th.as_tensor(env.reset(seed=0)[0][None], dtype=th.float32, device=model.device)
+    return policy, obs, env
 
-    def timed() -> float:
-        start = time.perf_counter()
-        policy.plan(obs)
-        return time.perf_counter() - start
 
-    timed()  # warm-up
-    eager_first = timed()
+def _plan_seconds(policy: Any, obs: th.Tensor) -> float:
+    start = time.perf_counter()
+    policy.plan(obs)
+    return time.perf_counter() - start
+
+
+def decision_times(
+    algorithm: str, task: str, profile: str = "cpu", plans: int = 10, device: str = "cpu"
+) -> dict[str, Any]:
+    """ms per ``policy.plan`` of a benchmark agent (untrained, built as its jobs build it), eager and with
+    the compiled step, interleaved so that a drifting machine load hits both alike.
+
+    ``compile_s`` is the first compiled plan's time less an eager plan's, compiled with inductor's caches
+    off (as on a fresh machine), and ``break_even_plans`` the plans after which the compiled path has saved
+    that time (None when it is not faster).
+    """
+    policy, obs, env = _benchmark_agent(algorithm, task, profile, device)
+
+    _plan_seconds(policy, obs)  # warm-up
+    eager_first = _plan_seconds(policy, obs)
     policy.rollout_step = CompiledStep()
     # A cold compile, as on a fresh machine: dynamo's in-process cache (an earlier agent's graph of the same
     # shapes) and inductor's on-disk caches would hide most of it.
     th._dynamo.reset()
     with th._inductor.config.patch(force_disable_caches=True):
-        first = timed()
+        first = _plan_seconds(policy, obs)
     eager, compiled = [], []
     for _ in range(plans):
         step, policy.rollout_step = policy.rollout_step, None
-        eager.append(timed())
+        eager.append(_plan_seconds(policy, obs))
         policy.rollout_step = step
-        compiled.append(timed())
+        compiled.append(_plan_seconds(policy, obs))
     env.close()
     eager_ms, compiled_ms = 1e3 * float(np.median(eager)), 1e3 * float(np.median(compiled))
     compile_s = max(0.0, first - eager_first)
@@ -267,6 +278,60 @@ def decision_times(
         compile_s=compile_s,
         break_even_plans=int(np.ceil(1e3 * compile_s / saved_ms)) if saved_ms > 0 else None,
         fallback_reason=policy.rollout_step.fallback_reason,
+    )
+
+
+#: Tasks of :func:`decision_parts` (the AIF agents of :data:`DECISION_AGENTS`).
+PARTS_TASKS = ("half_cheetah_run", "mountain_car")
+
+
+def decision_parts(
+    algorithm: str = "aif",
+    task: str = "half_cheetah_run",
+    profile: str = "cpu",
+    plans: int = 10,
+    device: str = "cpu",
+) -> dict[str, Any]:
+    """Where an active-inference agent's decision time goes: eager ms per ``policy.plan`` of the benchmark
+    agent, of the same agent without its epistemic term (``info_weight=0``: no probe particles, no
+    information gain), and of that one with a reward that costs nothing (the first dimension of the state
+    reached, so no reward-model matmuls); interleaved, so that a drifting machine load hits all three
+    alike. The differences are the parts' costs: ``probe_ms`` (every member on one probe state per
+    candidate and the information gain), ``reward_ms`` (the learned reward model) and ``particles_ms``
+    (what is left: each member on its own particles, and the planner).
+    """
+    policy, obs, env = _benchmark_agent(algorithm, task, profile, device)
+    objective, reward_fn = policy.objective, policy.reward_fn
+    without_probe = replace(objective, info_weight=0.0)
+
+    def free_reward(states: th.Tensor, actions: th.Tensor, next_states: th.Tensor) -> th.Tensor:
+        return next_states[..., 0]
+
+    variants = {
+        "full": (objective, reward_fn),
+        "no_probe": (without_probe, reward_fn),
+        "particles": (without_probe, free_reward),
+    }
+    times: dict[str, list[float]] = {name: [] for name in variants}
+    try:
+        for repeat in range(plans + 1):  # the first round warms each variant up
+            for name, (variant_objective, variant_reward) in variants.items():
+                policy.objective, policy.reward_fn = variant_objective, variant_reward
+                seconds = _plan_seconds(policy, obs)
+                if repeat:
+                    times[name].append(seconds)
+    finally:
+        policy.objective, policy.reward_fn = objective, reward_fn
+        env.close()
+    ms = {name: 1e3 * float(np.median(t)) for name, t in times.items()}
+    return dict(
+        algorithm=algorithm,
+        task=task,
+        plans=plans,
+        full_ms=ms["full"],
+        probe_ms=ms["full"] - ms["no_probe"],
+        reward_ms=ms["no_probe"] - ms["particles"],
+        particles_ms=ms["particles"],
     )
 
 
@@ -434,6 +499,24 @@ def markdown(result: dict[str, Any]) -> str:
             f"| {d['algorithm']} | {d['task']} | {d['eager_ms']:.1f} | {d['compiled_ms']:.1f} | "
             f"{d['speedup']:.2f} | {d['compile_s']:.1f} | {pays} |"
         )
+    parts = result["decision_parts"]
+    lines += [
+        "",
+        f"## Where an AIF decision's time goes ({parts[0]['plans']} interleaved eager plans each, 1 thread)",
+        "",
+        "Differences of three variants of the agent: without its epistemic term, then also with a reward "
+        "that costs nothing (`decision_parts`).",
+        "",
+        "| task | ms / plan | each member on its own particles, and the planner | learned reward model | "
+        "probe states and information gain |",
+        "|---|---|---|---|---|",
+    ]
+    for d in parts:
+        shares = [
+            f"{d[key]:.1f} ms ({100 * d[key] / d['full_ms']:.0f}%)"
+            for key in ("particles_ms", "reward_ms", "probe_ms")
+        ]
+        lines.append(f"| {d['task']} | {d['full_ms']:.1f} | " + " | ".join(shares) + " |")
     lines += [
         "",
         f"AIF acting ({act['threads']} threads): planning is {100 * act['planning_share']:.1f}% of the "
@@ -519,6 +602,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     for d in result["decisions"]["agents"]:
         speed = f"{d['speedup']:.2f}x compiled, {d['compile_s']:.0f} s to compile"
         print(f"{d['algorithm']} on {d['task']}: {speed}", flush=True)
+    result["decision_parts"] = [decision_parts("aif", task, device=args.device) for task in PARTS_TASKS]
+    for d in result["decision_parts"]:
+        probe = f"probe and information gain {d['probe_ms']:.0f} of {d['full_ms']:.0f} ms"
+        print(f"aif on {d['task']}: {probe}", flush=True)
     # Acting and SAC as a user runs them: all cores, or the most threads asked for.
     acting_threads = max(args.threads) if args.threads else cores
     th.set_num_threads(acting_threads)

@@ -64,3 +64,21 @@ def test_decision_times_compare_eager_and_compiled_plans_of_a_benchmark_agent() 
     assert result["speedup"] == result["eager_ms"] / result["compiled_ms"]
     saved = result["eager_ms"] - result["compiled_ms"]
     assert (result["break_even_plans"] is None) == (saved <= 0)
+
+
+def test_decision_parts_split_an_aif_decision_into_particles_reward_and_probe() -> None:
+    from benchmarks.throughput import decision_parts
+
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    try:
+        # The cpu profile's sizes: at the test profile's a plan takes about a millisecond, within the noise.
+        result = decision_parts("aif", "half_cheetah_run", profile="cpu", plans=3)
+    finally:
+        th.set_num_threads(threads)
+    parts = result["particles_ms"] + result["reward_ms"] + result["probe_ms"]
+    assert abs(parts - result["full_ms"]) < 1e-6 * result["full_ms"]
+    assert result["particles_ms"] > 0 and result["full_ms"] > 0
+    # The probe evaluates every member on a second set of 17-d states and the information gain compares
+    # them: about half of a Half-Cheetah plan, far from free.
+    assert result["probe_ms"] > 0.1 * result["full_ms"]
