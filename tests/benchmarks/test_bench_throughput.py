@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch as th
 
 from benchmarks.throughput import PlannerConfig, build_planner, planner_flops
@@ -50,15 +51,19 @@ def test_member_fixed_flop_count_hand_computed() -> None:
     assert flops == 1 * 2 * (particles + probe + reward)
 
 
-def test_decision_times_compare_eager_and_compiled_plans_of_a_benchmark_agent() -> None:
-    from benchmarks.throughput import decision_times
-
+@pytest.fixture
+def one_thread():
+    """One torch thread, as the benchmark jobs and the harness's decision timings run."""
     threads = th.get_num_threads()
     th.set_num_threads(1)
-    try:
-        result = decision_times("aif", "mountain_car", profile="test", plans=2)
-    finally:
-        th.set_num_threads(threads)
+    yield
+    th.set_num_threads(threads)
+
+
+def test_decision_times_compare_eager_and_compiled_plans_of_a_benchmark_agent(one_thread) -> None:
+    from benchmarks.throughput import decision_times
+
+    result = decision_times("aif", "mountain_car", profile="test", plans=2)
     assert result["fallback_reason"] is None
     assert result["eager_ms"] > 0 and result["compiled_ms"] > 0 and result["compile_s"] >= 0
     assert result["speedup"] == result["eager_ms"] / result["compiled_ms"]
@@ -66,16 +71,11 @@ def test_decision_times_compare_eager_and_compiled_plans_of_a_benchmark_agent() 
     assert (result["break_even_plans"] is None) == (saved <= 0)
 
 
-def test_decision_parts_split_an_aif_decision_into_particles_reward_and_probe() -> None:
+def test_decision_parts_split_an_aif_decision_into_particles_reward_and_probe(one_thread) -> None:
     from benchmarks.throughput import decision_parts
 
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    try:
-        # The cpu profile's sizes: at the test profile's a plan takes about a millisecond, within the noise.
-        result = decision_parts("aif", "half_cheetah_run", profile="cpu", plans=3)
-    finally:
-        th.set_num_threads(threads)
+    # The cpu profile's sizes: at the test profile's a plan takes about a millisecond, within the noise.
+    result = decision_parts("aif", "half_cheetah_run", profile="cpu", plans=3)
     parts = result["particles_ms"] + result["reward_ms"] + result["probe_ms"]
     assert abs(parts - result["full_ms"]) < 1e-6 * result["full_ms"]
     assert result["particles_ms"] > 0 and result["full_ms"] > 0
