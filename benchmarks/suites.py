@@ -86,9 +86,12 @@ SUITES: dict[str, Suite] = {
             "thesis ch. 6.2.5: CHI on the point mass with a goal change; CHI vs SAC, CEM-MPC, AIF on "
             "Half-Cheetah run (claims 6-7, 5 seeds)",
             tasks=("point_mass", "half_cheetah_run"),
-            algorithms=("chi", "sac", "cem-mpc", "aif"),
+            algorithms=("chi", "chi-es", "sac", "cem-mpc", "aif"),
             seeds=(0, 1, 2, 3, 4),
-            task_algorithms={"point_mass": ("chi", "chi-es")},
+            task_algorithms={
+                "point_mass": ("chi", "chi-es"),
+                "half_cheetah_run": ("chi", "sac", "cem-mpc", "aif"),
+            },
         ),
         Suite(
             "throughput",

@@ -36,6 +36,22 @@ def test_suite_jobs_follow_the_task_algorithms() -> None:
     assert PROFILES["cpu"].settings("point_mass", "ch6").env_kwargs["goal_change_episode"] == 50
 
 
+def test_every_algorithm_a_task_runs_can_be_selected_by_name() -> None:
+    # `--algorithm` is checked against `Suite.algorithms`: an algorithm of one task only (chi-es, the ch6
+    # point mass) must be in it, or `--algorithm chi-es` is refused although the suite runs it.
+    for suite in SUITES.values():
+        for task in suite.tasks:
+            assert set(suite.algorithms_of(task)) <= set(suite.algorithms), (suite.name, task)
+    jobs = {(j.task, j.algorithm) for j in SUITES["ch6"].jobs("cpu", algorithms=["chi-es"])}
+    assert jobs == {("point_mass", "chi-es")}
+    assert {j.algorithm for j in SUITES["ch6"].jobs("cpu", tasks=["half_cheetah_run"])} == {
+        "chi",
+        "sac",
+        "cem-mpc",
+        "aif",
+    }
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
