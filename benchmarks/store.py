@@ -28,6 +28,15 @@ def now() -> str:
     return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
 
 
+def write_report(folder: Path, name: str, result: dict[str, Any], text: str) -> None:
+    """Write an experiment's figures to ``folder/name.json`` and its markdown report to ``folder/name.md``,
+    and print the report."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / f"{name}.json").write_text(json.dumps(result, indent=2, default=str) + "\n")
+    (folder / f"{name}.md").write_text(text)
+    print(text)
+
+
 def scan_records(path: Path) -> tuple[list[dict[str, Any]], int | None]:
     """The records of a job file up to its first unreadable line, and that line's number (1-based) when it
     is not the last line, i.e. when the file is corrupt rather than cut short by a kill (else None)."""

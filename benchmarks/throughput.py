@@ -31,7 +31,6 @@ The machine is often shared: the load average before the run is recorded with th
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -45,7 +44,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from aif_core import CompiledStep, GaussianEnsemble, Objective, RewardModel, SequencePlanner, score_sequences
 from benchmarks.machine import commit_info, device_problem, machine_info
-from benchmarks.store import now
+from benchmarks.store import now, write_report
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -614,11 +613,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"AIF planning share of acting steps: {100 * result['acting']['planning_share']:.1f}%", flush=True)
     result["sac"] = dict(threads=acting_threads, **sac_steps_per_second())
     print(f"SAC: {result['sac']['steps_per_s']:.1f} training steps/s", flush=True)
-    args.results_dir.mkdir(parents=True, exist_ok=True)
-    (args.results_dir / "throughput.json").write_text(json.dumps(result, indent=2) + "\n")
-    text = markdown(result)
-    (args.results_dir / "throughput.md").write_text(text)
-    print(text)
+    write_report(args.results_dir, "throughput", result, markdown(result))
     return 0
 
 

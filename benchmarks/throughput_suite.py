@@ -10,7 +10,6 @@ to ``throughput.{json,md}`` beside them.
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from pathlib import Path
@@ -22,7 +21,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from benchmarks.algorithms import ALGORITHMS
 from benchmarks.machine import commit_info, machine_info
 from benchmarks.profiles import PROFILES, TaskSettings
-from benchmarks.store import now
+from benchmarks.store import now, write_report
 from benchmarks.tasks import TASKS, make_env
 
 TASK = "half_cheetah_run"
@@ -120,9 +119,7 @@ def run_throughput(profile: str, results_dir: Path, threads: int | None = None) 
         result["steps"].append(steps_per_second(algorithm, profile, episodes))
         print(f"{algorithm}: {result['steps'][-1]['steps_per_s']:.2f} steps/s", flush=True)
     result["torchrl_planners"] = torchrl_planners(profile)
-    (out / "steps.json").write_text(json.dumps(result, indent=2, default=str) + "\n")
-    (out / "steps.md").write_text(text := markdown(result))
-    print(text)
+    write_report(out, "steps", result, markdown(result))
     if profile != "test":
         from benchmarks import throughput
 
