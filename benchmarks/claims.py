@@ -242,7 +242,25 @@ def claim6(idx: Index) -> Verdict:
         early, late, after = np.mean(segs, axis=0)
         ok = ok and late < early and after > late
         parts.append(f"{key}: early {early:.3g}, before change {late:.3g}, after change {after:.3g}")
+    parts.append(_goal_change_diagnostics(jobs))
     return Verdict(6, statement, rule, HOLDS if ok else FAILS, "; ".join(parts), _used({"chi": jobs}))
+
+
+def _goal_change_diagnostics(jobs: list[JobRecords]) -> str:
+    """Seed means before and after the goal change (no bearing on the verdict) of the return, the reward
+    model's held-out error (the goal is not observed, so rewards of both goals are fitted at once) and the
+    share of episodes that reach the goal."""
+    halves: dict[str, list[tuple[float, float]]] = {"return": [], "reward_holdout_mse": [], "success": []}
+    for job in jobs:
+        change = job.start["env_kwargs"]["goal_change_episode"]
+        for key, pair in halves.items():
+            values = [(e["episode"] > change, float(e[key])) for e in job.episodes if e.get(key) is not None]
+            before, after = ([v for late, v in values if late is side] for side in (False, True))
+            if before and after:
+                pair.append((float(np.mean(before)), float(np.mean(after))))
+    text = [f"{name} before / after the change {b:.3g} / {a:.3g}"
+            for name, pairs in halves.items() if pairs for b, a in [np.mean(pairs, axis=0)]]  # fmt: skip
+    return "diagnostics (seed means): " + ", ".join(text) if text else "no diagnostics recorded"
 
 
 def _mean_return(job: JobRecords) -> float:
