@@ -17,6 +17,7 @@ from aif_core.objectives import (
     knn_information_gain,
 )
 from aif_core.planners import UPDATES, PlanResult, SequencePlanner, gaussian_kl, shift_plan
+from aif_core.precision import MATMUL_DTYPES, check_matmul_dtype, matmul_precision
 from aif_core.reward import RewardFn, RewardModel
 from aif_core.rollout import SequenceScores, imagine_step, member_fixed_step, score_sequences
 from aif_core.training import (
@@ -32,6 +33,7 @@ from aif_core.training import (
 
 __all__ = [
     "IG_ESTIMATORS",
+    "MATMUL_DTYPES",
     "OBJECTIVES",
     "UPDATES",
     "discrete",
@@ -48,6 +50,7 @@ __all__ = [
     "SequenceScores",
     "bootstrap_indices",
     "check_finite",
+    "check_matmul_dtype",
     "efe_log_preference",
     "ensemble_loss",
     "ensemble_variance",
@@ -59,6 +62,7 @@ __all__ = [
     "imagine_step",
     "information_gain",
     "knn_information_gain",
+    "matmul_precision",
     "member_fixed_step",
     "reward_loss",
     "score_sequences",

@@ -8,11 +8,14 @@ dimension and every layer is one batched matmul (``th.baddbmm``), never a Python
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 
 import torch as th
 from torch import nn
 from torch.nn import functional as F
+
+from aif_core.precision import cast_layers
 
 
 class Normalizer(nn.Module):
@@ -50,6 +53,9 @@ class EnsembleLinear(nn.Module):
     :param out_features: output size.
     """
 
+    #: (weight, bias) cast to a lower precision by :func:`aif_core.precision.cast_layers`, or None.
+    low_precision: tuple[th.Tensor, th.Tensor] | None = None
+
     def __init__(self, ensemble_size: int, in_features: int, out_features: int) -> None:
         super().__init__()
         self.weight = nn.Parameter(th.empty(ensemble_size, in_features, out_features))
@@ -62,10 +68,16 @@ class EnsembleLinear(nn.Module):
         nn.init.uniform_(self.weight, -bound, bound)
         nn.init.uniform_(self.bias, -bound, bound)
 
+    def weights(self) -> tuple[th.Tensor, th.Tensor]:
+        """The weight and bias the layer multiplies with: the low-precision pair while one is set."""
+        return self.low_precision or (self.weight, self.bias)
+
     def forward(self, x: th.Tensor) -> th.Tensor:
-        """(E', B, in) -> (E', B, out) with the first E' <= E members (views, no copy)."""
+        """(E', B, in) -> (E', B, out) with the first E' <= E members (views, no copy), in the weights'
+        dtype."""
         n = x.shape[0]
-        return th.baddbmm(self.bias[:n], x, self.weight[:n])
+        weight, bias = self.weights()
+        return th.baddbmm(bias[:n], x.to(weight.dtype), weight[:n])
 
 
 class GaussianEnsemble(nn.Module):
@@ -160,8 +172,9 @@ class GaussianEnsemble(nn.Module):
         return x
 
     def moments(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """Mean and soft-clamped log-variance (each (E', B, S)) of the head on (E', B, H) ``features``."""
-        mean, logvar = self.head(features).chunk(2, dim=-1)
+        """Mean and soft-clamped log-variance (each (E', B, S), the parameters' dtype) of the head on
+        (E', B, H) ``features``."""
+        mean, logvar = self.head(features).to(self.max_logvar.dtype).chunk(2, dim=-1)
         n = features.shape[0]
         logvar = self.max_logvar[:n] - F.softplus(self.max_logvar[:n] - logvar)
         logvar = self.min_logvar[:n] + F.softplus(logvar - self.min_logvar[:n])
@@ -170,8 +183,16 @@ class GaussianEnsemble(nn.Module):
     def head_mean(self, features: th.Tensor) -> th.Tensor:
         """The mean half of :meth:`moments` alone, (E', B, S): the head's mean columns, without the
         log-variance and its clamps (member-mean particles never use them)."""
-        n, head = features.shape[0], self.head
-        return th.baddbmm(head.bias[:n, :, : self.state_dim], features, head.weight[:n, :, : self.state_dim])
+        n, (weight, bias) = features.shape[0], self.head.weights()
+        mean = th.baddbmm(bias[:n, :, : self.state_dim], features, weight[:n, :, : self.state_dim])
+        return mean.to(self.max_logvar.dtype)
+
+    @contextmanager
+    def matmul_precision(self, dtype: th.dtype) -> Iterator[None]:
+        """Every layer multiplies in ``dtype`` for the block (weights cast once); inputs, states and the
+        returned moments keep the parameters' dtype. For planning only (:mod:`aif_core.precision`)."""
+        with cast_layers([*self.hidden, self.head], dtype):
+            yield
 
     @th.no_grad()
     def select_elites(self, errors: th.Tensor) -> None:

@@ -11,12 +11,15 @@ call signature can replace it.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 
 import torch as th
 from torch import nn
+from torch.nn import functional as F
 
 from aif_core.ensemble import Normalizer
+from aif_core.precision import cast_layers, low_precision_weights
 
 #: ``reward_fn(state, action, next_state) -> reward`` on (..., S), (..., A), (..., S) -> (...).
 RewardFn = Callable[[th.Tensor, th.Tensor, th.Tensor], th.Tensor]
@@ -90,7 +93,18 @@ class RewardModel(nn.Module):
         self, states: th.Tensor, actions: th.Tensor, next_states: th.Tensor | None = None
     ) -> th.Tensor:
         """The network's output, the mean reward in normalised units, (...,)."""
-        return self.net(self.input_normalizer(self.inputs(states, actions, next_states))).squeeze(-1)
+        x = self.input_normalizer(self.inputs(states, actions, next_states))
+        for module in self.net:
+            pair = low_precision_weights(module)
+            x = module(x) if pair is None else F.linear(x.to(pair[0].dtype), *pair)
+        return x.to(self.reward_normalizer.mean.dtype).squeeze(-1)
+
+    @contextmanager
+    def matmul_precision(self, dtype: th.dtype) -> Iterator[None]:
+        """Every linear layer multiplies in ``dtype`` for the block (weights cast once); the reward keeps
+        the parameters' dtype. For planning only (:mod:`aif_core.precision`)."""
+        with cast_layers([m for m in self.net if isinstance(m, nn.Linear)], dtype):
+            yield
 
     def matmul_flops(self, n_rows: int) -> int:
         """Multiply-add FLOPs of one forward pass on ``n_rows`` inputs."""

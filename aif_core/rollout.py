@@ -27,6 +27,7 @@ import torch as th
 
 from aif_core.ensemble import GaussianEnsemble
 from aif_core.objectives import Objective
+from aif_core.precision import matmul_precision
 from aif_core.reward import RewardFn
 from aif_core.validation import check_int
 
@@ -115,6 +116,7 @@ def score_sequences(
     discount: float = 1.0,
     terminal_value: ValueFn | None = None,
     step: StepFn | None = None,
+    matmul_dtype: th.dtype | None = None,
 ) -> SequenceScores:
     """Score action sequences from a batch of start states by propagating particles.
 
@@ -132,6 +134,8 @@ def score_sequences(
         extrinsic sum (e.g. CHI's critic: the return after the horizon), or None.
     :param step: the imagined step of member-fixed particles: None for :func:`member_fixed_step`, or a
         compiled one (:class:`aif_core.CompiledStep`, the same values faster); the mixture ignores it.
+    :param matmul_dtype: run the ensemble's and a learned reward model's matmuls in this lower precision
+        (``th.bfloat16`` or ``th.float16``, see :mod:`aif_core.precision`); None: the parameters' dtype.
     :return: :class:`SequenceScores` with (B, N) tensors, each summed over the horizon.
     """
     n_batch, n_cand, horizon, action_dim = actions.shape
@@ -140,14 +144,16 @@ def score_sequences(
             f"states must have shape ({n_batch}, {ensemble.state_dim}), got {tuple(states.shape)}"
         )
     check_propagation(propagation, n_particles, ensemble.n_members)
-    if propagation == "mixture":
-        return _score_mixture(
-            ensemble, reward_fn, objective, states, actions, n_particles, generator, discount, terminal_value
-        )
-    return _score_member_fixed(
-        ensemble, reward_fn, objective, states, actions, n_particles, generator, propagation == "ts",
-        discount, terminal_value, step or member_fixed_step,
-    )  # fmt: skip
+    with matmul_precision(matmul_dtype, ensemble, reward_fn):
+        if propagation == "mixture":
+            return _score_mixture(
+                ensemble, reward_fn, objective, states, actions, n_particles, generator, discount,
+                terminal_value,
+            )  # fmt: skip
+        return _score_member_fixed(
+            ensemble, reward_fn, objective, states, actions, n_particles, generator, propagation == "ts",
+            discount, terminal_value, step or member_fixed_step,
+        )  # fmt: skip
 
 
 def _score_mixture(

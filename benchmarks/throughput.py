@@ -10,12 +10,14 @@ b. planner: ``SequencePlanner.plan`` on a Half-Cheetah-sized problem (17-d state
    extrinsic value is the expected reward) and the default KL information gain, on *untrained* models (the
    cost does not depend on the weights), in two forms: the thesis' (one mixture particle, reward of
    (s, a)) and the package's defaults (one member-mean particle per member, reward of the state reached),
-   the latter eager and compiled (``compile_rollout``). Achieved FLOP/s counts the matmuls only
-   (:func:`plan_matmul_flops`); everything else (sampling, information gain, top-k, refits) is overhead
-   against that count.
+   the latter eager, compiled (``compile_rollout``) and with bfloat16 matmuls (``matmul_dtype``, counted
+   against the fp32 peak as the target is stated; the bfloat16 peak is reported beside it). Achieved FLOP/s
+   counts the matmuls only (:func:`plan_matmul_flops`); everything else (sampling, information gain,
+   top-k, refits) is overhead against that count.
 c. decisions: ms per ``policy.plan`` of the cpu profile's agents as the benchmark jobs build them (AIF,
-   CEM-MPC and CHI on Half-Cheetah run, AIF on Mountain Car), eager and compiled, interleaved; the compile
-   time (first compiled plan minus an eager one) and the plans after which compiling pays off.
+   CEM-MPC and CHI on Half-Cheetah run, AIF on Mountain Car), eager, compiled and with bfloat16 matmuls,
+   interleaved; the compile time (first compiled plan minus an eager one) and the plans after which
+   compiling pays off.
    Then where an AIF decision's time goes: the same agents without their epistemic term, and also with a
    reward that costs nothing, interleaved; the differences are the probe with the information gain and
    the reward model (:func:`decision_parts`).
@@ -42,7 +44,15 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
-from aif_core import CompiledStep, GaussianEnsemble, Objective, RewardModel, SequencePlanner, score_sequences
+from aif_core import (
+    CompiledStep,
+    GaussianEnsemble,
+    Objective,
+    RewardModel,
+    SequencePlanner,
+    check_matmul_dtype,
+    score_sequences,
+)
 from benchmarks.machine import commit_info, device_problem, machine_info
 from benchmarks.store import now, write_report
 
@@ -65,6 +75,8 @@ class PlannerConfig:
     n_particles: int = 1
     propagation: str = "mixture"
     reward_next_state: bool = False
+    #: The matmuls' precision (``matmul_dtype``): None (float32) or ``"bfloat16"``.
+    matmul_dtype: str | None = None
 
 
 HALF_CHEETAH = PlannerConfig()
@@ -81,11 +93,13 @@ def _sync(device: th.device) -> None:
         th.cuda.synchronize(device)
 
 
-def peak_matmul_flops(n: int = 2048, repeats: int = 10, device: str = "cpu") -> dict[str, float]:
-    """Best-of-``repeats`` FLOP/s of an n x n fp32 matmul (2 n^3 FLOPs)."""
+def peak_matmul_flops(
+    n: int = 2048, repeats: int = 10, device: str = "cpu", dtype: th.dtype = th.float32
+) -> dict[str, float]:
+    """Best-of-``repeats`` FLOP/s of an n x n matmul in ``dtype`` (2 n^3 FLOPs)."""
     dev = th.device(device)
-    a, b = th.randn(n, n, device=dev), th.randn(n, n, device=dev)
-    out = th.empty(n, n, device=dev)
+    a, b = th.randn(n, n, device=dev, dtype=dtype), th.randn(n, n, device=dev, dtype=dtype)
+    out = th.empty(n, n, device=dev, dtype=dtype)
     th.mm(a, b, out=out)  # warm-up: thread pool, allocator, kernels
     _sync(dev)
     times = []
@@ -127,11 +141,12 @@ def build_planner(
     )
     states = th.randn(1, config.state_dim, device=device)
     step = CompiledStep() if compiled else None
+    matmul_dtype = check_matmul_dtype(config.matmul_dtype)
 
     def score(actions: th.Tensor) -> th.Tensor:
         return score_sequences(
             ensemble, reward, objective, states, actions, config.n_particles, propagation=config.propagation,
-            step=step,
+            step=step, matmul_dtype=matmul_dtype,
         ).score  # fmt: skip
 
     @th.no_grad()
@@ -188,6 +203,7 @@ PLANNER_FORMS = {
     "thesis (mixture, 1 particle), eager": (HALF_CHEETAH, False),
     "defaults (member means, 5 particles), eager": (HALF_CHEETAH_DEFAULTS, False),
     "defaults, compiled": (HALF_CHEETAH_DEFAULTS, True),
+    "defaults, bfloat16 matmuls, eager": (replace(HALF_CHEETAH_DEFAULTS, matmul_dtype="bfloat16"), False),
 }
 
 
@@ -240,8 +256,9 @@ def _plan_seconds(policy: Any, obs: th.Tensor) -> float:
 def decision_times(
     algorithm: str, task: str, profile: str = "cpu", plans: int = 10, device: str = "cpu"
 ) -> dict[str, Any]:
-    """ms per ``policy.plan`` of a benchmark agent (untrained, built as its jobs build it), eager and with
-    the compiled step, interleaved so that a drifting machine load hits both alike.
+    """ms per ``policy.plan`` of a benchmark agent (untrained, built as its jobs build it), eager, with the
+    compiled step and with bfloat16 matmuls (eager), interleaved so that a drifting machine load hits all
+    alike.
 
     ``compile_s`` is the first compiled plan's time less an eager plan's, compiled with inductor's caches
     off (as on a fresh machine), and ``break_even_plans`` the plans after which the compiled path has saved
@@ -257,14 +274,17 @@ def decision_times(
     th._dynamo.reset()
     with th._inductor.config.patch(force_disable_caches=True):
         first = _plan_seconds(policy, obs)
-    eager, compiled = [], []
+    eager, compiled, low = [], [], []
     for _ in range(plans):
         step, policy.rollout_step = policy.rollout_step, None
         eager.append(_plan_seconds(policy, obs))
-        policy.rollout_step = step
+        policy.matmul_dtype = th.bfloat16
+        low.append(_plan_seconds(policy, obs))
+        policy.matmul_dtype, policy.rollout_step = None, step
         compiled.append(_plan_seconds(policy, obs))
     env.close()
     eager_ms, compiled_ms = 1e3 * float(np.median(eager)), 1e3 * float(np.median(compiled))
+    bfloat16_ms = 1e3 * float(np.median(low))
     compile_s = max(0.0, first - eager_first)
     saved_ms = eager_ms - compiled_ms
     return dict(
@@ -274,6 +294,8 @@ def decision_times(
         eager_ms=eager_ms,
         compiled_ms=compiled_ms,
         speedup=eager_ms / compiled_ms,
+        bfloat16_ms=bfloat16_ms,
+        bfloat16_speedup=eager_ms / bfloat16_ms,
         compile_s=compile_s,
         break_even_plans=int(np.ceil(1e3 * compile_s / saved_ms)) if saved_ms > 0 else None,
         fallback_reason=policy.rollout_step.fallback_reason,
@@ -480,6 +502,14 @@ def markdown(result: dict[str, Any]) -> str:
                 f"(best call {100 * plan['flops_best'] / peak['flops']:.0f}%) | "
                 f"{100 * plan['share_median']:.0f}% (calls: {calls}) |"
             )
+    bf16 = [
+        f"{r['peak_bfloat16']['flops'] / 1e9:.0f} GFLOP/s at {r['threads']} thread(s)" for r in result["runs"]
+    ]
+    lines += [
+        "",
+        "The bfloat16 form counts the same FLOPs against the fp32 peak, as the target is stated; the peak of "
+        f"bfloat16 matmuls (th.mm of 2048^2) is {', '.join(bf16)}.",
+    ]
     decisions = result["decisions"]
     lines += [
         "",
@@ -487,8 +517,8 @@ def markdown(result: dict[str, Any]) -> str:
         f"{decisions['agents'][0]['plans']} interleaved plans each)",
         "",
         "| agent | task | eager ms / plan | compiled ms / plan | speedup | compile s (cold caches) | "
-        "pays off after |",
-        "|---|---|---|---|---|---|---|",
+        "pays off after | bfloat16 matmuls, eager: ms / plan | speedup |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for d in decisions["agents"]:
         pays = f"{d['break_even_plans']} plans" if d["break_even_plans"] is not None else "never"
@@ -496,7 +526,8 @@ def markdown(result: dict[str, Any]) -> str:
             pays += f" (fell back to eager: {d['fallback_reason']})"
         lines.append(
             f"| {d['algorithm']} | {d['task']} | {d['eager_ms']:.1f} | {d['compiled_ms']:.1f} | "
-            f"{d['speedup']:.2f} | {d['compile_s']:.1f} | {pays} |"
+            f"{d['speedup']:.2f} | {d['compile_s']:.1f} | {pays} | {d['bfloat16_ms']:.1f} | "
+            f"{d['bfloat16_speedup']:.2f} |"
         )
     parts = result["decision_parts"]
     lines += [
@@ -583,6 +614,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for threads in dict.fromkeys(args.threads or (cores, 1)):
         th.set_num_threads(threads)
         run: dict[str, Any] = dict(threads=threads, peak=peak_matmul_flops(device=args.device), planners={})
+        run["peak_bfloat16"] = peak_matmul_flops(device=args.device, dtype=th.bfloat16)
         for label, (config, compiled) in PLANNER_FORMS.items():
             plan = run["planners"][label] = planner_flops(config, device=args.device, compiled=compiled)
             print(

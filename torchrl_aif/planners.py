@@ -18,7 +18,16 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules.planners import MPCPlannerBase
 
-from aif_core import CompiledStep, Objective, PlanResult, SequencePlanner, SequenceScores, score_sequences
+from aif_core import (
+    CompiledStep,
+    Objective,
+    PlanResult,
+    SequencePlanner,
+    SequenceScores,
+    check_matmul_dtype,
+    matmul_precision,
+    score_sequences,
+)
 from aif_core.priors import amortised_prior
 from aif_core.rollout import resolve_particles
 from aif_core.validation import (
@@ -74,6 +83,10 @@ class EFEPlanner(MPCPlannerBase):
         compile_rollout (bool): run the imagined steps through ``torch.compile``
             (:class:`aif_core.CompiledStep`; ``"mean"``/``"ts"`` only): the same scores, faster once compiled
             at the first plan. Defaults to False.
+        matmul_dtype (str or torch.dtype, optional): ``"bfloat16"`` or ``"float16"``: the matmuls of the
+            ensemble and of a learned reward model in that precision, states and scores in float32
+            (:mod:`aif_core.precision`); faster on GPUs and AMX CPUs at large model sizes. Defaults to None
+            (float32).
         kappa, beta, momentum, init_std, min_std, kl_tol, relative_beta, keep_elites: see
             :class:`aif_core.SequencePlanner`.
         policy_prior (TensorDictModuleBase, optional): the amortised policy initialising q (see above).
@@ -116,6 +129,7 @@ class EFEPlanner(MPCPlannerBase):
         n_particles: int | None = None,
         propagation: str = "mean",
         compile_rollout: bool = False,
+        matmul_dtype: str | th.dtype | None = None,
         kappa: float = 0.0,
         beta: float = 1.0,
         momentum: float = 0.0,
@@ -156,6 +170,7 @@ class EFEPlanner(MPCPlannerBase):
         self.n_particles = resolve_particles(n_particles, propagation, ensemble.n_members)
         self.propagation = propagation
         self.rollout_step = CompiledStep.for_planning(compile_rollout, propagation)
+        self.matmul_dtype = check_matmul_dtype(matmul_dtype)
         self.sequence_planner = SequencePlanner(
             ensemble.action_dim,
             horizon=planning_horizon,
@@ -194,10 +209,12 @@ class EFEPlanner(MPCPlannerBase):
     def _scores(self, states: th.Tensor, actions: th.Tensor) -> SequenceScores:
         """:func:`aif_core.score_sequences` of (B, N, H, A) core-space candidates from (B, S) ``states``."""
         wm = self.world_model
-        return score_sequences(
-            wm.ensemble, wm.core_reward_fn, self.objective, states, actions, self.n_particles, self.generator,
-            self.propagation, step=self.rollout_step,
-        )  # fmt: skip
+        # The reward model sits behind the world model's reward function: its precision is set here.
+        with matmul_precision(self.matmul_dtype, wm.reward_model):
+            return score_sequences(
+                wm.ensemble, wm.core_reward_fn, self.objective, states, actions, self.n_particles,
+                self.generator, self.propagation, step=self.rollout_step, matmul_dtype=self.matmul_dtype,
+            )  # fmt: skip
 
     def _score_fn(self, states: th.Tensor):
         """The score of (B, N, H, A) core-space candidates from ``states``, for the planner."""

@@ -41,6 +41,7 @@ _POLICY_ARGUMENTS = (
     "reward_next_state",
     "n_elites",
     "compile_rollout",
+    "matmul_dtype",
     "reward_fn",
 )
 
@@ -106,6 +107,11 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         (:class:`aif_core.CompiledStep`): the same scores, faster once compiled; compiling takes seconds to
         minutes at the first plan (the README's throughput paragraph has the measured break-even). Falls
         back to the eager step, with a warning, where compilation is unavailable.
+    :param matmul_dtype: ``"bfloat16"`` or ``"float16"``: the planner's matmuls (ensemble and learned
+        reward model) in that precision, states and scores in float32 (:mod:`aif_core.precision`); several
+        times faster on GPUs and on CPUs with AMX at the thesis' model sizes, slower where the matmuls are
+        small or the hardware lacks it (the README's throughput paragraph has the measurements). None:
+        float32.
     :param buffer_size: replay buffer size.
     :param learning_starts: steps of random actions before the first fit; None: the first episode.
     :param train_freq: how often the models are fitted: ``(1, "episode")`` (thesis), an int of steps or a
@@ -165,6 +171,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         reward_next_state: bool = True,
         n_elites: int | None = None,
         compile_rollout: bool = False,
+        matmul_dtype: str | None = None,
         buffer_size: int = 1_000_000,
         learning_starts: int | None = None,
         train_freq: int | tuple[int, str] = (1, "episode"),
@@ -243,6 +250,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         self.reward_next_state = reward_next_state
         self.n_elites = n_elites
         self.compile_rollout = compile_rollout
+        self.matmul_dtype = matmul_dtype
         self.reward_fn = reward_fn
         #: Number of model fits so far; actions are random until the first.
         self.n_model_fits = 0
@@ -265,6 +273,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
             reward_next_state=self.reward_next_state,
             n_elites=self.n_elites,
             compile_rollout=self.compile_rollout,
+            matmul_dtype=self.matmul_dtype,
             reward_fn=self.reward_fn,
         )
         super()._setup_model()

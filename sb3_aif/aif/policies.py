@@ -59,6 +59,8 @@ class AIFPolicy(ModelScoring, BasePolicy):
     :param reward_next_state: the learned reward model scores (s_t, a_t, s_{t+1}) instead of (s_t, a_t).
     :param n_elites: members that predict, the best by held-out error after each fit; None: all.
     :param compile_rollout: imagined steps through ``torch.compile`` (:class:`aif_core.CompiledStep`).
+    :param matmul_dtype: the planner's matmuls in this precision (``"bfloat16"``, ``"float16"``, or None:
+        the parameters'; :mod:`aif_core.precision`).
     :param reward_fn: known reward ``fn(s, a, s_next)`` in place of the learned reward model, or None.
     """
 
@@ -86,6 +88,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
         reward_next_state: bool = True,
         n_elites: int | None = None,
         compile_rollout: bool = False,
+        matmul_dtype: str | th.dtype | None = None,
         reward_fn: RewardFn | None = None,
     ) -> None:
         super().__init__(
@@ -109,7 +112,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
         self._build_models(
             state_dim, action_dim, ensemble_size, self.net_arch, activation_fn, reward_net_arch,
             reward_fn, n_particles, propagation, reward_next_state, n_elites, self.optimizer_class,
-            self.optimizer_kwargs, compile_rollout,
+            self.optimizer_kwargs, compile_rollout, matmul_dtype,
         )  # fmt: skip
         self.planner = SequencePlanner(
             action_dim, horizon, n_candidates, n_iterations, "cem", top_k, momentum=momentum,
@@ -144,6 +147,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
             reward_next_state=self.reward_next_state,
             n_elites=self.ensemble.n_members if self.ensemble.n_members < self.ensemble_size else None,
             compile_rollout=self.rollout_step is not None,
+            matmul_dtype=self.matmul_dtype,
             reward_fn=self.reward_fn,
         )
         return data

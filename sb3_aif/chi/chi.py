@@ -49,6 +49,7 @@ _POLICY_ARGUMENTS = (
     "reward_next_state",
     "n_elites",
     "compile_rollout",
+    "matmul_dtype",
     "reward_fn",
 )
 #: ``policy_kwargs`` of the model part, dropped when exporting to a plain SAC.
@@ -168,6 +169,11 @@ class CHI(PlannedActing, SAC):
         (:class:`aif_core.CompiledStep`): the same scores, faster once compiled; compiling takes seconds to
         minutes at the first plan (the README's throughput paragraph has the measured break-even). Falls
         back to the eager step, with a warning, where compilation is unavailable.
+    :param matmul_dtype: ``"bfloat16"`` or ``"float16"``: the planner's matmuls (ensemble and learned
+        reward model) in that precision, states and scores in float32 (:mod:`aif_core.precision`); several
+        times faster on GPUs and on CPUs with AMX at the thesis' model sizes, slower where the matmuls are
+        small or the hardware lacks it (the README's throughput paragraph has the measurements). None:
+        float32.
     :param model_train_freq: how often the models are refitted: ``(1, "episode")`` (default, as the thesis'
         model-based agents), an int of steps, or ``(n, "step" | "episode")``; episodes of all envs count.
     :param reward_fn: a known reward ``fn(s, a, s_next) -> r`` on torch tensors in place of the learned
@@ -237,6 +243,7 @@ class CHI(PlannedActing, SAC):
         reward_next_state: bool = True,
         n_elites: int | None = None,
         compile_rollout: bool = False,
+        matmul_dtype: str | None = None,
         model_train_freq: int | tuple[int, str] = (1, "episode"),
         reward_fn: RewardFn | None = None,
         _init_setup_model: bool = True,
@@ -317,6 +324,7 @@ class CHI(PlannedActing, SAC):
         self.reward_next_state = reward_next_state
         self.n_elites = n_elites
         self.compile_rollout = compile_rollout
+        self.matmul_dtype = matmul_dtype
         self.model_train_freq = check_train_freq("model_train_freq", model_train_freq)
         name = type(self).__name__
         warn_endless_episodes(name, self.env, "train_freq", train_freq, "learn() never returns")
@@ -351,6 +359,7 @@ class CHI(PlannedActing, SAC):
             reward_next_state=self.reward_next_state,
             n_elites=self.n_elites,
             compile_rollout=self.compile_rollout,
+            matmul_dtype=self.matmul_dtype,
             reward_fn=self.reward_fn,
         )
         super()._setup_model()

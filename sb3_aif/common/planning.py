@@ -7,7 +7,15 @@ from typing import Any
 
 import torch as th
 
-from aif_core import CompiledStep, GaussianEnsemble, Objective, RewardFn, RewardModel, score_sequences
+from aif_core import (
+    CompiledStep,
+    GaussianEnsemble,
+    Objective,
+    RewardFn,
+    RewardModel,
+    check_matmul_dtype,
+    score_sequences,
+)
 from aif_core.rollout import SequenceScores, ValueFn, resolve_particles
 
 #: Seed of the generator behind ``predict(..., deterministic=True)``: the same observation and weights
@@ -40,6 +48,7 @@ class ModelScoring:
     n_particles: int
     propagation: str
     rollout_step: CompiledStep | None
+    matmul_dtype: th.dtype | None
 
     def _build_models(
         self,
@@ -57,6 +66,7 @@ class ModelScoring:
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         compile_rollout: bool = False,
+        matmul_dtype: str | th.dtype | None = None,
     ) -> None:
         """Set ``ensemble`` (``n_elites`` of its ``ensemble_size`` members predict), ``reward_model`` (None
         when ``reward_fn`` is given; a model of the state reached with ``reward_next_state``),
@@ -65,13 +75,15 @@ class ModelScoring:
         ensemble, :func:`aif_core.rollout.resolve_particles`), and ``model_optimizer_class`` and
         ``model_optimizer_kwargs``, the model fits' optimizer and its keyword arguments but the learning
         rate (SB3's meaning of ``optimizer_kwargs``), and ``rollout_step``, the compiled imagined step with
-        ``compile_rollout`` (``ValueError`` for the mixture, which has none), else None."""
+        ``compile_rollout`` (``ValueError`` for the mixture, which has none), else None, and
+        ``matmul_dtype``, the dtype of the planner's matmuls or None (:func:`aif_core.check_matmul_dtype`)."""
         self.ensemble = GaussianEnsemble(
             state_dim, action_dim, ensemble_size, net_arch, activation_fn, n_elites=n_elites
         )
         self.n_particles = resolve_particles(n_particles, propagation, self.ensemble.n_members)
         self.propagation = propagation
         self.rollout_step = CompiledStep.for_planning(compile_rollout, propagation)
+        self.matmul_dtype = check_matmul_dtype(matmul_dtype)
         self.reward_net_arch = hidden_sizes(
             reward_net_arch, [200, 200], "reward_net_arch is the reward model's"
         )
@@ -113,7 +125,7 @@ class ModelScoring:
         (``discount`` and ``terminal_value`` as in :func:`aif_core.score_sequences`)."""
         return score_sequences(
             self.ensemble, self.reward, self.objective, states, actions, self.n_particles, generator,
-            self.propagation, discount, terminal_value, self.rollout_step,
+            self.propagation, discount, terminal_value, self.rollout_step, self.matmul_dtype,
         )  # fmt: skip
 
     @staticmethod

@@ -18,8 +18,12 @@ def test_flop_count_hand_computed() -> None:
     assert flops == 1 * 2 * 8 * (ensemble + reward)  # iterations x horizon x rows x per-row FLOPs
 
 
-def test_planner_flops_fields() -> None:
-    result = planner_flops(TINY, repeats=2)
+@pytest.mark.parametrize("matmul_dtype", [None, "bfloat16"])
+def test_planner_flops_fields(matmul_dtype) -> None:
+    from dataclasses import replace
+
+    result = planner_flops(replace(TINY, matmul_dtype=matmul_dtype), repeats=2)
+    assert result["config"]["matmul_dtype"] == matmul_dtype
     assert len(result["times_s"]) == 2 and len(result["share_per_call"]) == 2
     assert result["flops_best"] >= result["flops_median"] > 0 and result["share_median"] > 0
 
@@ -67,6 +71,9 @@ def test_decision_times_compare_eager_and_compiled_plans_of_a_benchmark_agent(on
     assert result["fallback_reason"] is None
     assert result["eager_ms"] > 0 and result["compiled_ms"] > 0 and result["compile_s"] >= 0
     assert result["speedup"] == result["eager_ms"] / result["compiled_ms"]
+    assert (
+        result["bfloat16_ms"] > 0 and result["bfloat16_speedup"] == result["eager_ms"] / result["bfloat16_ms"]
+    )
     saved = result["eager_ms"] - result["compiled_ms"]
     assert (result["break_even_plans"] is None) == (saved <= 0)
 

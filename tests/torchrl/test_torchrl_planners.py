@@ -14,6 +14,7 @@ from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, TanhN
 from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv, MockBatchedUnLockedEnv  # noqa: E402
 
 from aif_core import CompiledStep, Objective, SequencePlanner, score_sequences  # noqa: E402
+from aif_core.precision import low_precision_weights  # noqa: E402
 from aif_core.priors import amortised_prior  # noqa: E402
 from torchrl_aif import AIFModelEnv, EFEPlanner  # noqa: E402
 
@@ -201,15 +202,37 @@ class TestPolicyPrior:
         th.testing.assert_close(action, th.full_like(action, expected.item()), atol=1e-2, rtol=0)
 
 
+def _scores_with_and_without(planner, option, off):
+    """Scores of the same candidates and draws with the planner's ``option`` as built, then set to ``off``."""
+    states, actions = th.randn(2, 1), th.rand(2, 16, 4, 1) * 2 - 1
+    scores = []
+    with th.no_grad():
+        for _ in range(2):
+            planner.generator = th.Generator().manual_seed(0)
+            scores.append(planner._scores(states, actions).score)
+            setattr(planner, option, off)
+    return scores
+
+
 def test_compiled_rollout_gives_the_eager_scores(make_world_model):
     env, wm, planner = _planner(make_world_model, compile_rollout=True)
     assert isinstance(planner.rollout_step, CompiledStep)
-    states, actions = th.randn(2, 1), th.rand(2, 16, 4, 1) * 2 - 1
-    with th.no_grad():
-        planner.generator = th.Generator().manual_seed(0)
-        compiled = planner._scores(states, actions).score
-        planner.rollout_step, planner.generator = None, th.Generator().manual_seed(0)
-        eager = planner._scores(states, actions).score
+    compiled, eager = _scores_with_and_without(planner, "rollout_step", None)
     th.testing.assert_close(compiled, eager, rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError, match="member-fixed"):
         _planner(make_world_model, compile_rollout=True, propagation="mixture")
+
+
+def test_bfloat16_matmuls_score_as_float32(make_world_model):
+    env, wm, planner = _planner(make_world_model, matmul_dtype="bfloat16")
+    assert planner.matmul_dtype is th.bfloat16
+    seen = []
+    first = next(m for m in wm.reward_model.net if isinstance(m, th.nn.Linear))
+    wm.reward_model.register_forward_pre_hook(lambda module, args: seen.append(low_precision_weights(first)))
+    low, full = _scores_with_and_without(planner, "matmul_dtype", None)
+    # The reward model behind the world model's reward function multiplied in bfloat16, then in float32.
+    assert seen[0][0].dtype == th.bfloat16 and seen[-1] is None
+    assert low.dtype == full.dtype and not th.equal(low, full)
+    th.testing.assert_close(low, full, rtol=0.02, atol=0.02 * float(full.abs().max()))
+    with pytest.raises(ValueError, match="matmul_dtype must be None"):
+        _planner(make_world_model, matmul_dtype="int8")

@@ -1,0 +1,65 @@
+"""Planning matmuls in a lower precision (``matmul_dtype``): bfloat16 or float16 weights and activations.
+
+A plan is a long chain of batched matmuls through the ensemble and the reward model. On CPUs with AMX
+(Intel Sapphire Rapids and later) and on GPUs, bfloat16 matmuls run many times faster than float32 ones;
+the rest of the rollout (states, normalisers, log-variance clamps, information gain, scores) stays in the
+parameters' dtype. Within :func:`matmul_precision` every layer multiplies with a copy of its weights cast
+once for the block, its inputs cast to that dtype, and each model returns its outputs in the parameters'
+dtype again. The copies are detached: the block is for planning, never for training.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from contextlib import ExitStack, contextmanager
+
+import torch as th
+from torch import nn
+
+#: The accepted names of the lower-precision dtypes.
+MATMUL_DTYPES = {"bfloat16": th.bfloat16, "float16": th.float16}
+
+
+def check_matmul_dtype(value: object) -> th.dtype | None:
+    """``value`` as the dtype of the planning matmuls: None for None or float32 (the parameters'
+    precision), else a dtype of :data:`MATMUL_DTYPES` given by name or as itself; ``ValueError``
+    otherwise."""
+    if value is None or value in ("float32", th.float32):
+        return None
+    if isinstance(value, str) and value in MATMUL_DTYPES:
+        return MATMUL_DTYPES[value]
+    if isinstance(value, th.dtype) and value in MATMUL_DTYPES.values():
+        return value
+    raise ValueError(f"matmul_dtype must be None, 'float32' or one of {sorted(MATMUL_DTYPES)}, got {value!r}")
+
+
+def low_precision_weights(layer: nn.Module) -> tuple[th.Tensor, th.Tensor] | None:
+    """The weight and bias that ``layer`` multiplies with inside :func:`cast_layers`, or None outside."""
+    return getattr(layer, "low_precision", None)
+
+
+@contextmanager
+def cast_layers(layers: Sequence[nn.Module], dtype: th.dtype) -> Iterator[None]:
+    """For the block, give every layer (a module with ``weight`` and ``bias``) a ``low_precision`` pair: its
+    weight and bias, detached and cast to ``dtype``; the previous pairs are restored after."""
+    saved = [low_precision_weights(layer) for layer in layers]
+    try:
+        for layer in layers:
+            layer.low_precision = (layer.weight.detach().to(dtype), layer.bias.detach().to(dtype))
+        yield
+    finally:
+        for layer, pair in zip(layers, saved, strict=True):
+            layer.low_precision = pair
+
+
+@contextmanager
+def matmul_precision(dtype: th.dtype | None, *models: object) -> Iterator[None]:
+    """Run the matmuls of ``models`` in ``dtype`` for the block: each model with a ``matmul_precision``
+    method (:class:`aif_core.GaussianEnsemble`, :class:`aif_core.RewardModel`) enters it; others (a
+    user's reward function) are left as they are. ``dtype`` None changes nothing."""
+    with ExitStack() as stack:
+        if dtype is not None:
+            for model in models:
+                if hasattr(model, "matmul_precision"):
+                    stack.enter_context(model.matmul_precision(dtype))
+        yield
