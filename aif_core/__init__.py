@@ -4,7 +4,7 @@ Both adapters, :mod:`sb3_aif` and :mod:`torchrl_aif`, use these pieces; neither 
 """
 
 from aif_core import discrete
-from aif_core.compiled import CompiledStep
+from aif_core.compiled import CompiledRollout
 from aif_core.ensemble import EnsembleLinear, GaussianEnsemble, Normalizer
 from aif_core.objectives import (
     IG_ESTIMATORS,
@@ -19,7 +19,13 @@ from aif_core.objectives import (
 from aif_core.planners import UPDATES, PlanResult, SequencePlanner, gaussian_kl, shift_plan
 from aif_core.precision import MATMUL_DTYPES, check_matmul_dtype, matmul_precision
 from aif_core.reward import RewardFn, RewardModel
-from aif_core.rollout import SequenceScores, imagine_step, member_fixed_step, score_sequences
+from aif_core.rollout import (
+    SequenceScores,
+    imagine_step,
+    member_fixed_rollout,
+    member_fixed_step,
+    score_sequences,
+)
 from aif_core.training import (
     FitResult,
     bootstrap_indices,
@@ -37,7 +43,7 @@ __all__ = [
     "OBJECTIVES",
     "UPDATES",
     "discrete",
-    "CompiledStep",
+    "CompiledRollout",
     "EnsembleLinear",
     "FitResult",
     "GaussianEnsemble",
@@ -63,6 +69,7 @@ __all__ = [
     "information_gain",
     "knn_information_gain",
     "matmul_precision",
+    "member_fixed_rollout",
     "member_fixed_step",
     "reward_loss",
     "score_sequences",

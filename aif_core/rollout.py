@@ -50,6 +50,10 @@ class SequenceScores:
     epistemic: th.Tensor
 
 
+#: The signature of :func:`member_fixed_rollout`, or of its compiled form (:class:`aif_core.CompiledRollout`).
+RolloutFn = Callable[..., SequenceScores]
+
+
 def imagine_step(
     ensemble: GaussianEnsemble,
     reward_fn: RewardFn,
@@ -115,7 +119,7 @@ def score_sequences(
     propagation: str = "mixture",
     discount: float = 1.0,
     terminal_value: ValueFn | None = None,
-    step: StepFn | None = None,
+    rollout: RolloutFn | None = None,
     matmul_dtype: th.dtype | None = None,
 ) -> SequenceScores:
     """Score action sequences from a batch of start states by propagating particles.
@@ -132,8 +136,8 @@ def score_sequences(
         plain sum).
     :param terminal_value: a value of the imagined final state added, times ``discount ** H``, to the
         extrinsic sum (e.g. CHI's critic: the return after the horizon), or None.
-    :param step: the imagined step of member-fixed particles: None for :func:`member_fixed_step`, or a
-        compiled one (:class:`aif_core.CompiledStep`, the same values faster); the mixture ignores it.
+    :param rollout: the rollout of member-fixed particles: None for :func:`member_fixed_rollout`, or its
+        compiled form (:class:`aif_core.CompiledRollout`, the same values faster); the mixture ignores it.
     :param matmul_dtype: run the ensemble's and a learned reward model's matmuls in this lower precision
         (``th.bfloat16`` or ``th.float16``, see :mod:`aif_core.precision`); None: the parameters' dtype.
     :return: :class:`SequenceScores` with (B, N) tensors, each summed over the horizon.
@@ -150,9 +154,9 @@ def score_sequences(
                 ensemble, reward_fn, objective, states, actions, n_particles, generator, discount,
                 terminal_value,
             )  # fmt: skip
-        return _score_member_fixed(
+        return (rollout or member_fixed_rollout)(
             ensemble, reward_fn, objective, states, actions, n_particles, generator, propagation == "ts",
-            discount, terminal_value, step or member_fixed_step,
+            discount, terminal_value,
         )  # fmt: skip
 
 
@@ -196,7 +200,7 @@ def member_fixed_step(
     noise: th.Tensor | None,
     generator: th.Generator | None = None,
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
-    """One imagined step of member-fixed particles; the unit that ``compile_rollout`` compiles.
+    """One imagined step of member-fixed particles (:func:`member_fixed_rollout` runs it H times).
 
     :param ensemble: the transition model.
     :param reward_fn: learned reward model or user function, called as ``reward_fn(s, a, s_next)``.
@@ -228,11 +232,7 @@ def member_fixed_step(
     return next_states, objective.extrinsic_value(reward), epistemic
 
 
-#: The signature of :func:`member_fixed_step`, or of its compiled form (:class:`aif_core.CompiledStep`).
-StepFn = Callable[..., tuple[th.Tensor, th.Tensor, th.Tensor | None]]
-
-
-def _score_member_fixed(
+def member_fixed_rollout(
     ensemble: GaussianEnsemble,
     reward_fn: RewardFn,
     objective: Objective,
@@ -243,8 +243,10 @@ def _score_member_fixed(
     sample_noise: bool,
     discount: float,
     terminal_value: ValueFn | None,
-    step: StepFn,
 ) -> SequenceScores:
+    """Scores of (B, N, H, A) ``actions`` from (B, S) ``states`` with member-fixed particles (``"ts"`` when
+    ``sample_noise``, else ``"mean"``); :func:`score_sequences` checks the arguments and calls it (or its
+    compiled form, :class:`aif_core.CompiledRollout`, which ``compile_rollout`` makes)."""
     n_batch, n_cand, horizon, action_dim = actions.shape
     n_members, state_dim = ensemble.n_members, ensemble.state_dim
     # Particles laid out (E, B, N, k): member e's particles form batch e of every batched matmul.
@@ -266,7 +268,9 @@ def _score_member_fixed(
             probe_a = actions[:, :, t, :].reshape(-1, action_dim)
         if sample_noise:
             noise = th.randn(x.shape, device=x.device, dtype=x.dtype, generator=generator)
-        x, ext, epi = step(ensemble, reward_fn, objective, x, a, probe_x, probe_a, noise, generator)
+        x, ext, epi = member_fixed_step(
+            ensemble, reward_fn, objective, x, a, probe_x, probe_a, noise, generator
+        )
         extrinsic += discount**t * ext.view(extrinsic.shape)
         if epi is not None:
             epistemic += epi.view(n_batch, n_cand)

@@ -45,7 +45,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from aif_core import (
-    CompiledStep,
+    CompiledRollout,
     GaussianEnsemble,
     Objective,
     RewardModel,
@@ -140,13 +140,13 @@ def build_planner(
         config.action_dim, config.horizon, config.n_candidates, config.n_iterations, "cem", config.top_k
     )
     states = th.randn(1, config.state_dim, device=device)
-    step = CompiledStep() if compiled else None
+    rollout = CompiledRollout() if compiled else None
     matmul_dtype = check_matmul_dtype(config.matmul_dtype)
 
     def score(actions: th.Tensor) -> th.Tensor:
         return score_sequences(
             ensemble, reward, objective, states, actions, config.n_particles, propagation=config.propagation,
-            step=step, matmul_dtype=matmul_dtype,
+            rollout=rollout, matmul_dtype=matmul_dtype,
         ).score  # fmt: skip
 
     @th.no_grad()
@@ -268,7 +268,7 @@ def decision_times(
 
     _plan_seconds(policy, obs)  # warm-up
     eager_first = _plan_seconds(policy, obs)
-    policy.rollout_step = CompiledStep()
+    policy.compiled_rollout = CompiledRollout()
     # A cold compile, as on a fresh machine: dynamo's in-process cache (an earlier agent's graph of the same
     # shapes) and inductor's on-disk caches would hide most of it.
     th._dynamo.reset()
@@ -276,11 +276,11 @@ def decision_times(
         first = _plan_seconds(policy, obs)
     eager, compiled, low = [], [], []
     for _ in range(plans):
-        step, policy.rollout_step = policy.rollout_step, None
+        rollout, policy.compiled_rollout = policy.compiled_rollout, None
         eager.append(_plan_seconds(policy, obs))
         policy.matmul_dtype = th.bfloat16
         low.append(_plan_seconds(policy, obs))
-        policy.matmul_dtype, policy.rollout_step = None, step
+        policy.matmul_dtype, policy.compiled_rollout = None, rollout
         compiled.append(_plan_seconds(policy, obs))
     env.close()
     eager_ms, compiled_ms = 1e3 * float(np.median(eager)), 1e3 * float(np.median(compiled))
@@ -298,7 +298,7 @@ def decision_times(
         bfloat16_speedup=eager_ms / bfloat16_ms,
         compile_s=compile_s,
         break_even_plans=int(np.ceil(1e3 * compile_s / saved_ms)) if saved_ms > 0 else None,
-        fallback_reason=policy.rollout_step.fallback_reason,
+        fallback_reason=policy.compiled_rollout.fallback_reason,
     )
 
 

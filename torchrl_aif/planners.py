@@ -19,7 +19,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules.planners import MPCPlannerBase
 
 from aif_core import (
-    CompiledStep,
+    CompiledRollout,
     Objective,
     PlanResult,
     SequencePlanner,
@@ -80,9 +80,9 @@ class EFEPlanner(MPCPlannerBase):
             ``"mixture"`` and one per member otherwise.
         propagation (str): ``"mean"`` (default, as ``sb3_aif.AIF``), ``"ts"`` or ``"mixture"``, see
             :mod:`aif_core.rollout`.
-        compile_rollout (bool): run the imagined steps through ``torch.compile``
-            (:class:`aif_core.CompiledStep`; ``"mean"``/``"ts"`` only): the same scores, faster once compiled
-            at the first plan. Defaults to False.
+        compile_rollout (bool): run the imagined rollout through ``torch.compile``
+            (:class:`aif_core.CompiledRollout`; ``"mean"``/``"ts"`` only): the same scores, faster once
+            compiled at the first plan. Defaults to False.
         matmul_dtype (str or torch.dtype, optional): ``"bfloat16"`` or ``"float16"``: the matmuls of the
             ensemble and of a learned reward model in that precision, states and scores in float32
             (:mod:`aif_core.precision`); faster on GPUs and AMX CPUs at large model sizes. Defaults to None
@@ -169,7 +169,7 @@ class EFEPlanner(MPCPlannerBase):
         self.objective = objective
         self.n_particles = resolve_particles(n_particles, propagation, ensemble.n_members)
         self.propagation = propagation
-        self.rollout_step = CompiledStep.for_planning(compile_rollout, propagation)
+        self.compiled_rollout = CompiledRollout.for_planning(compile_rollout, propagation)
         self.matmul_dtype = check_matmul_dtype(matmul_dtype)
         self.sequence_planner = SequencePlanner(
             ensemble.action_dim,
@@ -213,7 +213,8 @@ class EFEPlanner(MPCPlannerBase):
         with matmul_precision(self.matmul_dtype, wm.reward_model):
             return score_sequences(
                 wm.ensemble, wm.core_reward_fn, self.objective, states, actions, self.n_particles,
-                self.generator, self.propagation, step=self.rollout_step, matmul_dtype=self.matmul_dtype,
+                self.generator, self.propagation, rollout=self.compiled_rollout,
+                matmul_dtype=self.matmul_dtype,
             )  # fmt: skip
 
     def _score_fn(self, states: th.Tensor):

@@ -103,10 +103,11 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         and score it on the imagined next state; False: of (s_t, a_t).
     :param n_elites: of the ``ensemble_size`` members trained, the ``n_elites`` best on the held-out split
         predict (PETS/MBPO's elites; needs ``holdout_ratio > 0``); None: all.
-    :param compile_rollout: run the imagined steps of "ts"/"mean" particles through ``torch.compile``
-        (:class:`aif_core.CompiledStep`): the same scores, faster once compiled; compiling takes seconds to
-        minutes at the first plan (the README's throughput paragraph has the measured break-even). Falls
-        back to the eager step, with a warning, where compilation is unavailable.
+    :param compile_rollout: run the imagined rollout of "ts"/"mean" particles (the whole horizon) through
+        ``torch.compile`` (:class:`aif_core.CompiledRollout`): the same scores, faster once compiled;
+        compiling takes about a minute at the first plan (the README's throughput paragraph has the
+        measured break-even). Falls back to the eager rollout, with a warning, where compilation is
+        unavailable.
     :param matmul_dtype: ``"bfloat16"`` or ``"float16"``: the planner's matmuls (ensemble and learned
         reward model) in that precision, states and scores in float32 (:mod:`aif_core.precision`); several
         times faster on GPUs and on CPUs with AMX at the thesis' model sizes, slower where the matmuls are

@@ -58,7 +58,8 @@ class AIFPolicy(ModelScoring, BasePolicy):
     :param propagation: particle propagation, "mixture", "ts" or "mean" (:mod:`aif_core.rollout`).
     :param reward_next_state: the learned reward model scores (s_t, a_t, s_{t+1}) instead of (s_t, a_t).
     :param n_elites: members that predict, the best by held-out error after each fit; None: all.
-    :param compile_rollout: imagined steps through ``torch.compile`` (:class:`aif_core.CompiledStep`).
+    :param compile_rollout: the imagined rollout through ``torch.compile``
+        (:class:`aif_core.CompiledRollout`).
     :param matmul_dtype: the planner's matmuls in this precision (``"bfloat16"``, ``"float16"``, or None:
         the parameters'; :mod:`aif_core.precision`).
     :param reward_fn: known reward ``fn(s, a, s_next)`` in place of the learned reward model, or None.
@@ -146,7 +147,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
             propagation=self.propagation,
             reward_next_state=self.reward_next_state,
             n_elites=self.ensemble.n_members if self.ensemble.n_members < self.ensemble_size else None,
-            compile_rollout=self.rollout_step is not None,
+            compile_rollout=self.compiled_rollout is not None,
             matmul_dtype=self.matmul_dtype,
             reward_fn=self.reward_fn,
         )

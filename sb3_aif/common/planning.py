@@ -8,7 +8,7 @@ from typing import Any
 import torch as th
 
 from aif_core import (
-    CompiledStep,
+    CompiledRollout,
     GaussianEnsemble,
     Objective,
     RewardFn,
@@ -47,7 +47,7 @@ class ModelScoring:
     objective: Objective
     n_particles: int
     propagation: str
-    rollout_step: CompiledStep | None
+    compiled_rollout: CompiledRollout | None
     matmul_dtype: th.dtype | None
 
     def _build_models(
@@ -74,15 +74,15 @@ class ModelScoring:
         predicting member, or 1 for the mixture) and ``propagation`` (``ValueError`` unless they fit the
         ensemble, :func:`aif_core.rollout.resolve_particles`), and ``model_optimizer_class`` and
         ``model_optimizer_kwargs``, the model fits' optimizer and its keyword arguments but the learning
-        rate (SB3's meaning of ``optimizer_kwargs``), and ``rollout_step``, the compiled imagined step with
-        ``compile_rollout`` (``ValueError`` for the mixture, which has none), else None, and
+        rate (SB3's meaning of ``optimizer_kwargs``), and ``compiled_rollout``, the compiled imagined
+        rollout with ``compile_rollout`` (``ValueError`` for the mixture, which has none), else None, and
         ``matmul_dtype``, the dtype of the planner's matmuls or None (:func:`aif_core.check_matmul_dtype`)."""
         self.ensemble = GaussianEnsemble(
             state_dim, action_dim, ensemble_size, net_arch, activation_fn, n_elites=n_elites
         )
         self.n_particles = resolve_particles(n_particles, propagation, self.ensemble.n_members)
         self.propagation = propagation
-        self.rollout_step = CompiledStep.for_planning(compile_rollout, propagation)
+        self.compiled_rollout = CompiledRollout.for_planning(compile_rollout, propagation)
         self.matmul_dtype = check_matmul_dtype(matmul_dtype)
         self.reward_net_arch = hidden_sizes(
             reward_net_arch, [200, 200], "reward_net_arch is the reward model's"
@@ -125,7 +125,7 @@ class ModelScoring:
         (``discount`` and ``terminal_value`` as in :func:`aif_core.score_sequences`)."""
         return score_sequences(
             self.ensemble, self.reward, self.objective, states, actions, self.n_particles, generator,
-            self.propagation, discount, terminal_value, self.rollout_step, self.matmul_dtype,
+            self.propagation, discount, terminal_value, self.compiled_rollout, self.matmul_dtype,
         )  # fmt: skip
 
     @staticmethod

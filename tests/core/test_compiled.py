@@ -1,4 +1,5 @@
-"""The compiled imagined step (issue 12): the eager step's values, and a clean fallback."""
+"""The compiled imagined rollout (issue 12): the eager rollout's values, its random draws included, and a
+clean fallback."""
 
 from __future__ import annotations
 
@@ -9,11 +10,11 @@ import pytest
 import torch as th
 
 from aif_core import (
-    CompiledStep,
+    CompiledRollout,
     GaussianEnsemble,
     Objective,
     RewardModel,
-    member_fixed_step,
+    member_fixed_rollout,
     score_sequences,
 )
 
@@ -30,28 +31,23 @@ def models() -> tuple[GaussianEnsemble, RewardModel]:
 
 
 @pytest.mark.parametrize("propagation", ["mean", "ts"])
-def test_compiled_scores_match_the_eager_scores(models, propagation):
+@pytest.mark.parametrize("seeded", [True, False])
+def test_compiled_scores_match_the_eager_scores(models, propagation, seeded):
     ensemble, reward = models
     objective = Objective("feef", preferred_reward=None, ig_variance_floor=0.3)
     states = th.randn(2, 3)
     actions = th.rand(2, 16, 5, 2) * 2 - 1
-    step = CompiledStep()
+    rollout = CompiledRollout()
+    scores = []
     with th.no_grad():
-        scores = [
-            score_sequences(
-                ensemble,
-                reward,
-                objective,
-                states,
-                actions,
-                8,
-                th.Generator().manual_seed(3),
-                propagation,
-                step=s,
-            )  # fmt: skip
-            for s in (None, step)
-        ]
-    assert step.fallback_reason is None
+        for r in (None, rollout):
+            # A generator of the caller's, or torch's global one (SB3's plans while learning): the compiled
+            # rollout must draw the same probe members and noise from either.
+            th.manual_seed(3)
+            generator = th.Generator().manual_seed(3) if seeded else None
+            scores.append(score_sequences(ensemble, reward, objective, states, actions, 8, generator,
+                                          propagation, rollout=r))  # fmt: skip
+    assert rollout.fallback_reason is None
     for name in ("score", "extrinsic", "epistemic"):
         eager, compiled = getattr(scores[0], name), getattr(scores[1], name)
         assert compiled.dtype == eager.dtype
@@ -59,36 +55,38 @@ def test_compiled_scores_match_the_eager_scores(models, propagation):
     assert scores[0].epistemic.abs().max() > 0  # the probe ran: a comparison of zeros would prove nothing
 
 
+def _rollout_args(models, states: th.Tensor) -> tuple:
+    ensemble, reward = models
+    actions = th.rand(2, 6, 3, 2) * 2 - 1
+    return ensemble, reward, Objective("reward"), states, actions, 4, None, False, 1.0, None
+
+
 def _failing_backend(graph, example_inputs):
     raise RuntimeError("no C++ compiler here")
 
 
-def test_a_compiler_failure_falls_back_to_the_eager_step_with_a_warning(models):
-    ensemble, reward = models
-    objective = Objective("reward")
-    x, a = th.randn(4, 6, 3), th.rand(4, 6, 2)
-    step = CompiledStep(backend=_failing_backend)
-    with th.no_grad(), pytest.warns(RuntimeWarning, match="planning continues with the eager step"):
-        next_x, ext, epi = step(ensemble, reward, objective, x, a, None, None, None)
-    assert "no C++ compiler here" in step.fallback_reason
-    expected = member_fixed_step(ensemble, reward, objective, x, a, None, None, None)
-    th.testing.assert_close(next_x, expected[0])
-    th.testing.assert_close(ext, expected[1])
-    assert epi is None
+def test_a_compiler_failure_falls_back_to_the_eager_rollout_with_a_warning(models):
+    args = _rollout_args(models, th.randn(2, 3))
+    rollout = CompiledRollout(backend=_failing_backend)
+    with th.no_grad(), pytest.warns(RuntimeWarning, match="planning continues with the eager rollout"):
+        result = rollout(*args)
+    assert "no C++ compiler here" in rollout.fallback_reason
+    expected = member_fixed_rollout(*args)
+    th.testing.assert_close(result.score, expected.score)
+    th.testing.assert_close(result.extrinsic, expected.extrinsic)
     with th.no_grad():
-        step(ensemble, reward, objective, x, a, None, None, None)  # eager from now on: no second warning
+        rollout(*args)  # eager from now on: no second warning
 
 
 def test_bad_inputs_raise_the_eager_error_and_keep_the_compiled_path(models):
-    ensemble, reward = models
-    step = CompiledStep(backend="aot_eager")
+    rollout = CompiledRollout(backend="aot_eager")
     with th.no_grad(), pytest.raises(RuntimeError):
-        step(ensemble, reward, Objective("reward"), th.randn(4, 6, 7), th.rand(4, 6, 2), None, None, None)
-    assert step.fallback_reason is None
+        rollout(*_rollout_args(models, th.randn(2, 7)))  # 7-d states for a 3-d model
+    assert rollout.fallback_reason is None
 
 
-def test_a_compiled_step_copies_and_pickles_as_a_fresh_one():
-    step = CompiledStep(backend="aot_eager", mode=None)
-    for clone in (copy.deepcopy(step), pickle.loads(pickle.dumps(step))):
-        assert isinstance(clone, CompiledStep) and clone is not step
+def test_a_compiled_rollout_copies_and_pickles_as_a_fresh_one():
+    rollout = CompiledRollout(backend="aot_eager", mode=None)
+    for clone in (copy.deepcopy(rollout), pickle.loads(pickle.dumps(rollout))):
+        assert isinstance(clone, CompiledRollout) and clone is not rollout
         assert (clone.backend, clone.mode, clone.fallback_reason) == ("aot_eager", None, None)

@@ -7,7 +7,7 @@ import gymnasium as gym
 import pytest
 import torch as th
 
-from aif_core import CompiledStep
+from aif_core import CompiledRollout
 from sb3_aif import AIF, CHI
 
 SMALL = dict(ensemble_size=2, horizon=4, n_candidates=12, n_iterations=2, learning_starts=20, seed=0)
@@ -36,22 +36,22 @@ def _scores_with_and_without(policy, option, off):
 def test_compiled_rollout_scores_as_the_eager_rollout_and_survives_save_load(cls, tmp_path):
     model = _model(cls, compile_rollout=True)
     policy = model.policy
-    assert isinstance(policy.rollout_step, CompiledStep)
+    assert isinstance(policy.compiled_rollout, CompiledRollout)
     model.learn(40)  # random steps, one fit, then compiled plans
-    step = policy.rollout_step
-    compiled, eager = _scores_with_and_without(policy, "rollout_step", None)
+    step = policy.compiled_rollout
+    compiled, eager = _scores_with_and_without(policy, "compiled_rollout", None)
     assert step.fallback_reason is None
     th.testing.assert_close(compiled, eager, rtol=1e-5, atol=1e-5)
     model.save(tmp_path / "m")
     loaded = cls.load(tmp_path / "m")
-    assert loaded.compile_rollout and isinstance(loaded.policy.rollout_step, CompiledStep)
+    assert loaded.compile_rollout and isinstance(loaded.policy.compiled_rollout, CompiledRollout)
 
 
 @pytest.mark.parametrize("cls", [AIF, CHI])
 def test_compile_rollout_needs_member_fixed_particles(cls):
-    with pytest.raises(ValueError, match="compile_rollout compiles the step of member-fixed particles"):
+    with pytest.raises(ValueError, match="compile_rollout compiles the rollout of member-fixed particles"):
         _model(cls, compile_rollout=True, propagation="mixture")
-    assert _model(cls, propagation="mixture").policy.rollout_step is None
+    assert _model(cls, propagation="mixture").policy.compiled_rollout is None
 
 
 @pytest.mark.parametrize("cls", [AIF, CHI])

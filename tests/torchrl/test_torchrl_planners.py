@@ -13,7 +13,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded  # noqa: E40
 from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, TanhNormal  # noqa: E402
 from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv, MockBatchedUnLockedEnv  # noqa: E402
 
-from aif_core import CompiledStep, Objective, SequencePlanner, score_sequences  # noqa: E402
+from aif_core import CompiledRollout, Objective, SequencePlanner, score_sequences  # noqa: E402
 from aif_core.precision import low_precision_weights  # noqa: E402
 from aif_core.priors import amortised_prior  # noqa: E402
 from torchrl_aif import AIFModelEnv, EFEPlanner  # noqa: E402
@@ -216,8 +216,8 @@ def _scores_with_and_without(planner, option, off):
 
 def test_compiled_rollout_gives_the_eager_scores(make_world_model):
     env, wm, planner = _planner(make_world_model, compile_rollout=True)
-    assert isinstance(planner.rollout_step, CompiledStep)
-    compiled, eager = _scores_with_and_without(planner, "rollout_step", None)
+    assert isinstance(planner.compiled_rollout, CompiledRollout)
+    compiled, eager = _scores_with_and_without(planner, "compiled_rollout", None)
     th.testing.assert_close(compiled, eager, rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError, match="member-fixed"):
         _planner(make_world_model, compile_rollout=True, propagation="mixture")
