@@ -10,10 +10,10 @@ b. planner: ``SequencePlanner.plan`` on a Half-Cheetah-sized problem (17-d state
    extrinsic value is the expected reward) and the default KL information gain, on *untrained* models (the
    cost does not depend on the weights), in two forms: the thesis' (one mixture particle, reward of
    (s, a)) and the package's defaults (one member-mean particle per member, reward of the state reached),
-   the latter eager, compiled (``compile_rollout``) and with bfloat16 matmuls (``matmul_dtype``, counted
-   against the fp32 peak as the target is stated; the bfloat16 peak is reported beside it). Achieved FLOP/s
-   counts the matmuls only (:func:`plan_matmul_flops`); everything else (sampling, information gain,
-   top-k, refits) is overhead against that count.
+   the latter eager, compiled (``compile_rollout``) and with bfloat16 matmuls (``matmul_dtype``, eager and
+   compiled; counted against the fp32 peak as the target is stated, the bfloat16 peak reported beside
+   it). Achieved FLOP/s counts the matmuls only (:func:`plan_matmul_flops`); everything else (sampling,
+   information gain, top-k, refits) is overhead against that count.
 c. decisions: ms per ``policy.plan`` of the cpu profile's agents as the benchmark jobs build them (AIF,
    CEM-MPC and CHI on Half-Cheetah run, AIF on Mountain Car), eager, compiled and with bfloat16 matmuls,
    interleaved; the compile time (first compiled plan minus an eager one) and the plans after which
@@ -204,6 +204,7 @@ PLANNER_FORMS = {
     "defaults (member means, 5 particles), eager": (HALF_CHEETAH_DEFAULTS, False),
     "defaults, compiled": (HALF_CHEETAH_DEFAULTS, True),
     "defaults, bfloat16 matmuls, eager": (replace(HALF_CHEETAH_DEFAULTS, matmul_dtype="bfloat16"), False),
+    "defaults, bfloat16 matmuls, compiled": (replace(HALF_CHEETAH_DEFAULTS, matmul_dtype="bfloat16"), True),
 }
 
 
