@@ -170,10 +170,8 @@ class CHI(PlannedActing, SAC):
         compiling takes about a minute at the first plan (the README's throughput paragraph has the
         measured break-even). Falls back to the eager rollout, with a warning, where compilation is
         unavailable.
-    :param matmul_dtype: ``"bfloat16"`` or ``"float16"``: the planner's matmuls (ensemble and learned
-        reward model) in that precision, states and scores in float32 (:mod:`aif_core.precision`); several
-        times faster on GPUs and on CPUs with AMX at the thesis' model sizes, slower where the matmuls are
-        small or the hardware lacks it (the README's throughput paragraph has the measurements). None:
+    :param matmul_dtype: ``"bfloat16"`` or ``"float16"``: the planner's matmuls in that precision, as for
+        :class:`sb3_aif.AIF` (the ensemble and the learned reward model; SAC's networks stay float32). None:
         float32.
     :param model_train_freq: how often the models are refitted: ``(1, "episode")`` (default, as the thesis'
         model-based agents), an int of steps, or ``(n, "step" | "episode")``; episodes of all envs count.
