@@ -47,13 +47,21 @@ def interval(values: Sequence[float], statistic: str = "iqm", seed: int = 0) -> 
     """
     aggregate = {"iqm": metrics.aggregate_iqm, "mean": metrics.aggregate_mean}[statistic]
     scores = {"x": np.asarray(values, dtype=np.float64).reshape(-1, 1)}  # (runs, tasks)
-    with warnings.catch_warnings():
-        # rliable hands arch a RandomState, which arch deprecates; the numbers are the same.
-        warnings.simplefilter("ignore", FutureWarning)
-        point, bounds = rly.get_interval_estimates(
-            scores,
-            lambda x: np.array([aggregate(x)]),
-            reps=BOOTSTRAP_REPS,
-            random_state=np.random.RandomState(seed),
-        )
+    # rliable's StratifiedBootstrap draws its resamples from numpy's global generator whatever random_state
+    # says, so the interval depended on what had used that generator before: seed it for the call, then
+    # restore it.
+    global_state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():
+            # rliable hands arch a RandomState, which arch deprecates; the numbers are the same.
+            warnings.simplefilter("ignore", FutureWarning)
+            point, bounds = rly.get_interval_estimates(
+                scores,
+                lambda x: np.array([aggregate(x)]),
+                reps=BOOTSTRAP_REPS,
+                random_state=np.random.RandomState(seed),
+            )
+    finally:
+        np.random.set_state(global_state)
     return Interval(float(point["x"][0]), float(bounds["x"][0, 0]), float(bounds["x"][1, 0]), len(values))

@@ -111,6 +111,18 @@ def test_rliable_intervals_hand_computed() -> None:
     assert mean_std([1.0, 3.0]) == (2.0, pytest.approx(np.sqrt(2.0)))
 
 
+def test_rliable_intervals_do_not_depend_on_numpys_global_generator() -> None:
+    # rliable resamples with np.random, ignoring its random_state: the interval must not follow the state
+    # others left in it, and the caller's state must be as it was.
+    values = [0.2, 0.0, 0.6, 0.5, 0.0]
+    found = set()
+    for seed in range(6):
+        np.random.seed(seed)
+        found.add(str(interval(values)))
+        assert np.random.rand() == np.random.RandomState(seed).rand()  # the caller's stream, untouched
+    assert len(found) == 1
+
+
 def _job(seed: int, episodes: list[dict]) -> JobRecords:
     start = dict(seed=seed, algorithm="aif", total_timesteps=100, decisions_per_episode=20)
     return JobRecords(path=Path(f"seed{seed}.jsonl"), start=start, episodes=episodes, done={"env_steps": 100})
