@@ -43,17 +43,16 @@ class CompiledRollout:
         #: Why the rollout runs eagerly after a failed compilation, or None while it runs compiled.
         self.fallback_reason: str | None = None
         self._compiled = th.compile(member_fixed_rollout, backend=backend, mode=mode, dynamic=False)
+        from torch._inductor import config  # loaded by th.compile's first call anyway; only then, here
+
+        # Inductor's own random numbers would differ from eager's: it falls back to aten's while compiling,
+        # so the compiled rollout draws what the eager one draws from the same generator state.
+        self._compile_options = config.patch(fallback_random=True)
 
     def __call__(self, *args: Any) -> SequenceScores:
         if self.fallback_reason is None:
-            from torch._inductor import (
-                config as inductor_config,
-            )  # imported by th.compile's first call anyway
-
             try:
-                # Inductor's own random numbers would differ from eager's: fall back to aten's, so that the
-                # compiled rollout draws what the eager one draws from the same generator state.
-                with inductor_config.patch(fallback_random=True):
+                with self._compile_options:
                     return self._compiled(*args)
             except Exception as exc:  # compiler or input? The eager rollout on the same inputs decides
                 result = member_fixed_rollout(*args)  # raises if the inputs are at fault

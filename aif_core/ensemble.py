@@ -15,7 +15,7 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
-from aif_core.precision import cast_layers
+from aif_core.precision import CastableWeights, cast_layers
 
 
 class Normalizer(nn.Module):
@@ -45,16 +45,13 @@ class Normalizer(nn.Module):
         return x * self.std + self.mean
 
 
-class EnsembleLinear(nn.Module):
+class EnsembleLinear(CastableWeights, nn.Module):
     """E independent linear layers applied as one batched matmul.
 
     :param ensemble_size: number of members E.
     :param in_features: input size.
     :param out_features: output size.
     """
-
-    #: (weight, bias) cast to a lower precision by :func:`aif_core.precision.cast_layers`, or None.
-    low_precision: tuple[th.Tensor, th.Tensor] | None = None
 
     def __init__(self, ensemble_size: int, in_features: int, out_features: int) -> None:
         super().__init__()
@@ -68,16 +65,12 @@ class EnsembleLinear(nn.Module):
         nn.init.uniform_(self.weight, -bound, bound)
         nn.init.uniform_(self.bias, -bound, bound)
 
-    def weights(self) -> tuple[th.Tensor, th.Tensor]:
-        """The weight and bias the layer multiplies with: the low-precision pair while one is set."""
-        return self.low_precision or (self.weight, self.bias)
-
     def forward(self, x: th.Tensor) -> th.Tensor:
-        """(E', B, in) -> (E', B, out) with the first E' <= E members (views, no copy), in the weights'
-        dtype."""
+        """(E', B, in) -> (E', B, out) with the first E' <= E members (views, no copy); ``x`` in the
+        weights' dtype."""
         n = x.shape[0]
         weight, bias = self.weights()
-        return th.baddbmm(bias[:n], x.to(weight.dtype), weight[:n])
+        return th.baddbmm(bias[:n], x, weight[:n])
 
 
 class GaussianEnsemble(nn.Module):
@@ -163,8 +156,10 @@ class GaussianEnsemble(nn.Module):
         return self.moments(self.features(states, actions))
 
     def features(self, states: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        """The last hidden layer's activations (E', B, H) of :meth:`forward`'s inputs, before the head."""
-        x = self.input_normalizer(th.cat([states, actions], -1))
+        """The last hidden layer's activations (E', B, H) of :meth:`forward`'s inputs, before the head, in
+        the layers' dtype."""
+        # Cast once to the dtype the layers multiply in (a lower one inside matmul_precision); they keep it.
+        x = self.input_normalizer(th.cat([states, actions], -1)).to(self.head.weights()[0].dtype)
         if x.dim() == 2:
             x = x.expand(self.n_members, *x.shape)
         for layer in self.hidden:

@@ -4,8 +4,8 @@ A plan is a long chain of batched matmuls through the ensemble and the reward mo
 (Intel Sapphire Rapids and later) and on GPUs, bfloat16 matmuls run many times faster than float32 ones;
 the rest of the rollout (states, normalisers, log-variance clamps, information gain, scores) stays in the
 parameters' dtype. Within :func:`matmul_precision` every layer multiplies with a copy of its weights cast
-once for the block, its inputs cast to that dtype, and each model returns its outputs in the parameters'
-dtype again. The copies are detached: the block is for planning, never for training.
+once for the block, each model casts its input once to that dtype and returns its outputs in the
+parameters' dtype again. The copies are detached: the block is for planning, never for training.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from contextlib import ExitStack, contextmanager
 
 import torch as th
 from torch import nn
+from torch.nn import functional as F
 
 #: The accepted names of the lower-precision dtypes.
 MATMUL_DTYPES = {"bfloat16": th.bfloat16, "float16": th.float16}
@@ -33,16 +34,30 @@ def check_matmul_dtype(value: object) -> th.dtype | None:
     raise ValueError(f"matmul_dtype must be None, 'float32' or one of {sorted(MATMUL_DTYPES)}, got {value!r}")
 
 
-def low_precision_weights(layer: nn.Module) -> tuple[th.Tensor, th.Tensor] | None:
-    """The weight and bias that ``layer`` multiplies with inside :func:`cast_layers`, or None outside."""
-    return getattr(layer, "low_precision", None)
+class CastableWeights:
+    """Mixin of a layer with ``weight`` and ``bias``: :func:`cast_layers` gives it a low-precision copy."""
+
+    #: (weight, bias) detached and cast by :func:`cast_layers`, or None outside it.
+    low_precision: tuple[th.Tensor, th.Tensor] | None = None
+
+    def weights(self) -> tuple[th.Tensor, th.Tensor]:
+        """The weight and bias the layer multiplies with: the low-precision pair while one is set."""
+        return self.low_precision or (self.weight, self.bias)
+
+
+class CastableLinear(CastableWeights, nn.Linear):
+    """``nn.Linear`` (same parameters and state dict) that multiplies with its low-precision pair while one is
+    set; its input must then have that dtype."""
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return F.linear(x, *self.weights())
 
 
 @contextmanager
-def cast_layers(layers: Sequence[nn.Module], dtype: th.dtype) -> Iterator[None]:
-    """For the block, give every layer (a module with ``weight`` and ``bias``) a ``low_precision`` pair: its
-    weight and bias, detached and cast to ``dtype``; the previous pairs are restored after."""
-    saved = [low_precision_weights(layer) for layer in layers]
+def cast_layers(layers: Sequence[CastableWeights], dtype: th.dtype) -> Iterator[None]:
+    """For the block, give every layer a ``low_precision`` pair: its weight and bias, detached and cast to
+    ``dtype``; the previous pairs are restored after."""
+    saved = [layer.low_precision for layer in layers]
     try:
         for layer in layers:
             layer.low_precision = (layer.weight.detach().to(dtype), layer.bias.detach().to(dtype))

@@ -16,10 +16,9 @@ from contextlib import contextmanager
 
 import torch as th
 from torch import nn
-from torch.nn import functional as F
 
 from aif_core.ensemble import Normalizer
-from aif_core.precision import cast_layers, low_precision_weights
+from aif_core.precision import CastableLinear, cast_layers
 
 #: ``reward_fn(state, action, next_state) -> reward`` on (..., S), (..., A), (..., S) -> (...).
 RewardFn = Callable[[th.Tensor, th.Tensor, th.Tensor], th.Tensor]
@@ -49,8 +48,8 @@ class RewardModel(nn.Module):
         layers: list[nn.Module] = []
         sizes = [in_features, *hidden_sizes]
         for i, o in zip(sizes[:-1], sizes[1:]):
-            layers += [nn.Linear(i, o), activation()]
-        layers.append(nn.Linear(sizes[-1], 1))
+            layers += [CastableLinear(i, o), activation()]
+        layers.append(CastableLinear(sizes[-1], 1))
         self.net = nn.Sequential(*layers)
         self.input_normalizer = Normalizer(in_features)
         self.reward_normalizer = Normalizer(1)
@@ -94,16 +93,15 @@ class RewardModel(nn.Module):
     ) -> th.Tensor:
         """The network's output, the mean reward in normalised units, (...,)."""
         x = self.input_normalizer(self.inputs(states, actions, next_states))
-        for module in self.net:
-            pair = low_precision_weights(module)
-            x = module(x) if pair is None else F.linear(x.to(pair[0].dtype), *pair)
-        return x.to(self.reward_normalizer.mean.dtype).squeeze(-1)
+        # Cast once to the dtype the layers multiply in (a lower one inside matmul_precision), and back.
+        x = x.to(self.net[0].weights()[0].dtype)
+        return self.net(x).to(self.reward_normalizer.mean.dtype).squeeze(-1)
 
     @contextmanager
     def matmul_precision(self, dtype: th.dtype) -> Iterator[None]:
         """Every linear layer multiplies in ``dtype`` for the block (weights cast once); the reward keeps
         the parameters' dtype. For planning only (:mod:`aif_core.precision`)."""
-        with cast_layers([m for m in self.net if isinstance(m, nn.Linear)], dtype):
+        with cast_layers([m for m in self.net if isinstance(m, CastableLinear)], dtype):
             yield
 
     def matmul_flops(self, n_rows: int) -> int:

@@ -18,7 +18,6 @@ from aif_core import (
     matmul_precision,
     score_sequences,
 )
-from aif_core.precision import low_precision_weights
 
 
 def test_check_matmul_dtype() -> None:
@@ -85,7 +84,8 @@ def test_the_context_casts_once_and_leaves_the_models_as_they_were(trained) -> N
     th.testing.assert_close(low_mean, mean, atol=0.05, rtol=0.05)
     th.testing.assert_close(low_logvar, logvar, atol=0.05, rtol=0.05)
     th.testing.assert_close(low_r, r, atol=0.05, rtol=0.05)
-    assert all(low_precision_weights(m) is None for m in [*ensemble.hidden, ensemble.head, *reward.net])
+    linear = [m for m in reward.net if isinstance(m, th.nn.Linear)]
+    assert all(layer.low_precision is None for layer in [*ensemble.hidden, ensemble.head, *linear])
     after = {k: v for k, v in [*ensemble.state_dict().items(), *reward.state_dict().items()]}
     assert all(th.equal(before[k], after[k]) for k in before)
     with th.no_grad(), matmul_precision(None, ensemble, reward):  # None changes nothing

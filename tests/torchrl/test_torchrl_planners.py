@@ -14,7 +14,6 @@ from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, TanhN
 from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv, MockBatchedUnLockedEnv  # noqa: E402
 
 from aif_core import CompiledRollout, Objective, SequencePlanner, score_sequences  # noqa: E402
-from aif_core.precision import low_precision_weights  # noqa: E402
 from aif_core.priors import amortised_prior  # noqa: E402
 from torchrl_aif import AIFModelEnv, EFEPlanner  # noqa: E402
 
@@ -228,7 +227,7 @@ def test_bfloat16_matmuls_score_as_float32(make_world_model):
     assert planner.matmul_dtype is th.bfloat16
     seen = []
     first = next(m for m in wm.reward_model.net if isinstance(m, th.nn.Linear))
-    wm.reward_model.register_forward_pre_hook(lambda module, args: seen.append(low_precision_weights(first)))
+    wm.reward_model.register_forward_pre_hook(lambda module, args: seen.append(first.low_precision))
     low, full = _scores_with_and_without(planner, "matmul_dtype", None)
     # The reward model behind the world model's reward function multiplied in bfloat16, then in float32.
     assert seen[0][0].dtype == th.bfloat16 and seen[-1] is None
