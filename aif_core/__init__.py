@@ -14,6 +14,7 @@ from aif_core.objectives import (
     ensemble_variance,
     feef_extrinsic_kl,
     information_gain,
+    information_gain_from_variance,
     knn_information_gain,
 )
 from aif_core.planners import UPDATES, PlanResult, SequencePlanner, gaussian_kl, shift_plan
@@ -67,6 +68,7 @@ __all__ = [
     "gaussian_nll",
     "imagine_step",
     "information_gain",
+    "information_gain_from_variance",
     "knn_information_gain",
     "matmul_precision",
     "member_fixed_rollout",

@@ -169,11 +169,24 @@ class GaussianEnsemble(nn.Module):
     def moments(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Mean and soft-clamped log-variance (each (E', B, S), the parameters' dtype) of the head on
         (E', B, H) ``features``."""
+        mean, logvar, max_logvar, min_logvar = self._head(features)
+        logvar = max_logvar - F.softplus(max_logvar - logvar)
+        logvar = min_logvar + F.softplus(logvar - min_logvar)
+        return mean, logvar
+
+    def mean_variance(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Mean and variance (each (E', B, S)) of :meth:`moments`, the variance without logarithms: the soft
+        clamps' exponential is exp(min + softplus(max - softplus(max - x) - min)) = e^min + e^max
+        sigmoid(x - max) in closed form: one exponential per element instead of the clamps' two softplus
+        and an exp (the information gain of every imagined step needs the variances alone)."""
+        mean, logvar, max_logvar, min_logvar = self._head(features)
+        return mean, min_logvar.exp() + max_logvar.exp() * th.sigmoid(logvar - max_logvar)
+
+    def _head(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+        """The head's mean and raw log-variance on ``features``, and its members' log-variance bounds."""
         mean, logvar = self.head(features).to(self.max_logvar.dtype).chunk(2, dim=-1)
         n = features.shape[0]
-        logvar = self.max_logvar[:n] - F.softplus(self.max_logvar[:n] - logvar)
-        logvar = self.min_logvar[:n] + F.softplus(logvar - self.min_logvar[:n])
-        return mean, logvar
+        return mean, logvar, self.max_logvar[:n], self.min_logvar[:n]
 
     def head_mean(self, features: th.Tensor) -> th.Tensor:
         """The mean half of :meth:`moments` alone, (E', B, S): the head's mean columns, without the

@@ -36,39 +36,40 @@ def _pairwise_info_gain(log_affinity: th.Tensor) -> th.Tensor:
     return (math.log(n_members) - th.logsumexp(log_affinity, dim=1)).mean(0).clamp_min(0.0)
 
 
-def pairwise_kl(mean: th.Tensor, logvar: th.Tensor) -> th.Tensor:
-    """KL(p_i || p_j) between every pair of diagonal Gaussians, (E, M, S) -> (E, E, M).
+def pairwise_kl(mean: th.Tensor, var: th.Tensor) -> th.Tensor:
+    """KL(p_i || p_j) between every pair of diagonal Gaussians of variances ``var``, (E, M, S) -> (E, E, M).
 
     KL_ij = 1/2 [sum_s ln var_j - sum_s ln var_i + sum_s (var_i + (mu_i - mu_j)^2) / var_j - S]: the
-    log-determinants and the exponentials are per member, so the E^2 pairs cost only a difference, a square,
+    log-determinants and the precisions are per member, so the E^2 pairs cost only a difference, a square,
     an add and a product per dimension (this runs at every imagined step of a plan).
     """
-    precision = (-logvar).exp()
-    spread = (mean.unsqueeze(1) - mean.unsqueeze(0)).square() + logvar.exp().unsqueeze(1)  # [i, j]
+    precision = var.reciprocal()
+    spread = (mean.unsqueeze(1) - mean.unsqueeze(0)).square() + var.unsqueeze(1)  # [i, j]
     quadratic = (spread * precision.unsqueeze(0)).sum(-1)
-    logdet = logvar.sum(-1)
+    logdet = var.log().sum(-1)
     return 0.5 * (logdet.unsqueeze(0) - logdet.unsqueeze(1) + quadratic - mean.shape[-1])
 
 
-def pairwise_bhattacharyya(mean: th.Tensor, logvar: th.Tensor) -> th.Tensor:
-    """Bhattacharyya distance between every pair of diagonal Gaussians, (E, M, S) -> (E, E, M)."""
-    mi, mj = mean.unsqueeze(1), mean.unsqueeze(0)
-    li, lj = logvar.unsqueeze(1), logvar.unsqueeze(0)
-    # ln of the average variance, computed from log-variances without overflow.
-    log_avg = th.logaddexp(li, lj) - math.log(2.0)
-    return (0.125 * (mi - mj).square() * (-log_avg).exp() + 0.5 * (log_avg - 0.5 * (li + lj))).sum(-1)
+def pairwise_bhattacharyya(mean: th.Tensor, var: th.Tensor) -> th.Tensor:
+    """Bhattacharyya distance between every pair of diagonal Gaussians of variances ``var``, (E, M, S) ->
+    (E, E, M)."""
+    average = 0.5 * (var.unsqueeze(1) + var.unsqueeze(0))  # [i, j]
+    logvar = var.log()
+    log_ratio = average.log() - 0.5 * (logvar.unsqueeze(1) + logvar.unsqueeze(0))
+    return (0.125 * (mean.unsqueeze(1) - mean.unsqueeze(0)).square() / average + 0.5 * log_ratio).sum(-1)
 
 
-def jensen_renyi_divergence(mean: th.Tensor, logvar: th.Tensor) -> th.Tensor:
-    """Order-2 Jensen-Renyi divergence H_2[mix] - mean_i H_2[p_i] of diagonal Gaussians, (E, M, S) -> (M,).
+def jensen_renyi_divergence(mean: th.Tensor, var: th.Tensor) -> th.Tensor:
+    """Order-2 Jensen-Renyi divergence H_2[mix] - mean_i H_2[p_i] of diagonal Gaussians of variances ``var``,
+    (E, M, S) -> (M,).
 
     With z_ij = N(mu_i; mu_j, Sigma_i + Sigma_j), H_2[mixture] = -ln mean_ij z_ij and H_2[p_i] = -ln z_ii.
     """
     n_members = mean.shape[0]
-    mi, mj = mean.unsqueeze(1), mean.unsqueeze(0)
-    var_sum = logvar.unsqueeze(1).exp() + logvar.unsqueeze(0).exp()
-    log_z = -0.5 * (th.log(2 * math.pi * var_sum) + (mi - mj).square() / var_sum).sum(-1)  # (E, E, M)
-    log_z_self = -0.5 * (math.log(4 * math.pi) + logvar).sum(-1)  # (E, M), z_ii in closed form
+    var_sum = var.unsqueeze(1) + var.unsqueeze(0)
+    squared = (mean.unsqueeze(1) - mean.unsqueeze(0)).square()
+    log_z = -0.5 * (th.log(2 * math.pi * var_sum) + squared / var_sum).sum(-1)  # (E, E, M)
+    log_z_self = -0.5 * (math.log(4 * math.pi) + var.log()).sum(-1)  # (E, M), z_ii in closed form
     mixture = 2 * math.log(n_members) - th.logsumexp(log_z.flatten(0, 1), dim=0)
     # Order-2 Renyi entropy is not concave, so unequal variances can push the divergence slightly below 0.
     return (mixture + log_z_self.mean(0)).clamp_min(0.0)
@@ -110,14 +111,23 @@ def information_gain(
     :param generator: random generator, used by ``"knn"`` only.
     :return: (M,) information gain in nats, in [0, ln E] for the pairwise estimators and ``"renyi"``.
     """
+    return information_gain_from_variance(mean, logvar.exp(), estimator, generator)
+
+
+def information_gain_from_variance(
+    mean: th.Tensor, var: th.Tensor, estimator: str = "kl", generator: th.Generator | None = None
+) -> th.Tensor:
+    """:func:`information_gain` of members given by their variances ``var`` (E, M, S) instead of
+    log-variances: what the planner computes, since every estimator needs the variances and a rollout gets
+    them without logarithms (:meth:`aif_core.GaussianEnsemble.mean_variance`)."""
     if estimator == "kl":
-        return _pairwise_info_gain(-pairwise_kl(mean, logvar))
+        return _pairwise_info_gain(-pairwise_kl(mean, var))
     if estimator == "bhattacharyya":
-        return _pairwise_info_gain(-pairwise_bhattacharyya(mean, logvar))
+        return _pairwise_info_gain(-pairwise_bhattacharyya(mean, var))
     if estimator == "renyi":
-        return jensen_renyi_divergence(mean, logvar)
+        return jensen_renyi_divergence(mean, var)
     if estimator == "knn":
-        return knn_information_gain(mean, logvar, generator=generator)
+        return knn_information_gain(mean, var.log(), generator=generator)
     raise ValueError(f"unknown information-gain estimator {estimator!r}; choose one of {IG_ESTIMATORS}")
 
 
@@ -148,7 +158,12 @@ def ensemble_variance(logvar: th.Tensor) -> th.Tensor:
     The members' predicted (aleatoric) variance, summed over state dims and averaged over members, in
     normalised units: (E, M, S) -> (M,).
     """
-    return logvar.exp().sum(-1).mean(0)
+    return _summed_variance(logvar.exp())
+
+
+def _summed_variance(var: th.Tensor) -> th.Tensor:
+    """:func:`ensemble_variance` of the variances themselves."""
+    return var.sum(-1).mean(0)
 
 
 @dataclass
@@ -260,14 +275,20 @@ class Objective:
     def epistemic_value(
         self, mean: th.Tensor, logvar: th.Tensor, generator: th.Generator | None = None
     ) -> th.Tensor:
-        """Unweighted epistemic value (M,) from every member's (E, M, S) moments on the same input states:
-        the information gain (with ``ig_variance_floor`` added to the variances) or, for ``"variance"``,
-        the output variance."""
+        """Unweighted epistemic value (M,) from every member's (E, M, S) means and log-variances on the same
+        input states: :meth:`epistemic_value_from_variance` of ``logvar.exp()``."""
+        return self.epistemic_value_from_variance(mean, logvar.exp(), generator)
+
+    def epistemic_value_from_variance(
+        self, mean: th.Tensor, var: th.Tensor, generator: th.Generator | None = None
+    ) -> th.Tensor:
+        """Unweighted epistemic value (M,) from every member's (E, M, S) means and variances on the same
+        input states: the information gain (with ``ig_variance_floor`` added to the variances) or, for
+        ``"variance"``, the output variance."""
         if self.name == "variance":
-            return ensemble_variance(logvar)
-        if self.ig_variance_floor > 0:
-            logvar = th.logaddexp(logvar, th.full_like(logvar, math.log(self.ig_variance_floor)))
-        return information_gain(mean, logvar, self.ig_estimator, generator)
+            return _summed_variance(var)
+        var = var + self.ig_variance_floor
+        return information_gain_from_variance(mean, var, self.ig_estimator, generator)
 
     def combine(self, extrinsic: th.Tensor, epistemic: th.Tensor) -> th.Tensor:
         """The score, each weight applied exactly once (the original code squared the exploration weight)."""

@@ -217,7 +217,8 @@ def member_fixed_step(
     """
     epistemic = None
     if probe_states is not None:
-        epistemic = objective.epistemic_value(*ensemble(probe_states, probe_actions), generator)
+        moments = ensemble.mean_variance(ensemble.features(probe_states, probe_actions))
+        epistemic = objective.epistemic_value_from_variance(*moments, generator)
     features = ensemble.features(states, actions)  # one batch per member: each particle's own member
     if noise is None:
         delta = ensemble.head_mean(features)

@@ -2,6 +2,8 @@
 
 import pytest
 import torch as th
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from torch.nn import functional as F
 
 from aif_core import (
@@ -31,6 +33,29 @@ def test_batched_members_equal_a_loop_over_members():
         out = h @ model.head.weight[i] + model.head.bias[i]
         th.testing.assert_close(mean[i], out[:, :3])
     assert (logvar <= model.max_logvar).all() and (logvar >= model.min_logvar).all()
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    scale=st.floats(0.1, 30.0),
+    max_logvar=st.floats(-3.0, 3.0),
+    width=st.floats(0.5, 20.0),
+    seed=st.integers(0, 1000),
+)
+def test_mean_variance_is_the_exponential_of_the_soft_clamped_log_variance(scale, max_logvar, width, seed):
+    # Raw log-variances from far below the lower bound to far above the upper one.
+    th.manual_seed(seed)
+    model = GaussianEnsemble(3, 2, ensemble_size=4, hidden_sizes=(8,))
+    with th.no_grad():
+        model.max_logvar.uniform_(max_logvar - 0.5, max_logvar + 0.5)
+        model.min_logvar.copy_(model.max_logvar - width)
+    features = scale * th.randn(4, 50, 8)
+    mean, logvar = model.moments(features)
+    mean_v, var = model.mean_variance(features)
+    assert th.equal(mean_v, mean)
+    th.testing.assert_close(var, logvar.exp(), rtol=2e-5, atol=0)
+    low, high = model.min_logvar.exp(), model.min_logvar.exp() + model.max_logvar.exp()
+    assert (var >= low).all() and (var <= high * (1 + 1e-6)).all()
 
 
 def test_sampled_next_states_follow_the_mixture():

@@ -8,7 +8,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from torch.distributions import Normal, kl_divergence
 
-from aif_core import Objective, efe_log_preference, ensemble_variance, feef_extrinsic_kl, information_gain
+from aif_core import (
+    Objective,
+    efe_log_preference,
+    ensemble_variance,
+    feef_extrinsic_kl,
+    information_gain,
+    information_gain_from_variance,
+)
 from aif_core.objectives import knn_information_gain, pairwise_bhattacharyya, pairwise_kl
 
 
@@ -41,7 +48,7 @@ def test_pairwise_kl_matches_torch_distributions():
     for i in range(4):
         for j in range(4):
             expected[i, j] = kl_divergence(Normal(mean[i], std[i]), Normal(mean[j], std[j])).sum(-1)
-    th.testing.assert_close(pairwise_kl(mean, logvar), expected, rtol=1e-5, atol=1e-5)
+    th.testing.assert_close(pairwise_kl(mean, logvar.exp()), expected, rtol=1e-5, atol=1e-5)
 
 
 def test_pairwise_bhattacharyya_by_quadrature():
@@ -54,7 +61,7 @@ def test_pairwise_bhattacharyya_by_quadrature():
                 p = Normal(mean[i, m, 0].double(), std[i, m, 0].double()).log_prob(grid).exp()
                 q = Normal(mean[j, m, 0].double(), std[j, m, 0].double()).log_prob(grid).exp()
                 coefficient = th.trapezoid((p * q).sqrt(), grid)
-                assert pairwise_bhattacharyya(mean, logvar)[i, j, m].item() == pytest.approx(
+                assert pairwise_bhattacharyya(mean, logvar.exp())[i, j, m].item() == pytest.approx(
                     -coefficient.log().item(), abs=1e-4
                 )
 
@@ -132,6 +139,29 @@ def test_knn_needs_more_members_than_k():
 def test_unknown_estimator_raises():
     with pytest.raises(ValueError, match="estimator"):
         information_gain(th.zeros(2, 1, 1), th.zeros(2, 1, 1), "entropy")
+
+
+@pytest.mark.parametrize("estimator", ["kl", "bhattacharyya", "renyi"])
+def test_information_gain_from_variances_equals_the_log_variance_form(estimator):
+    mean, logvar = random_members(5, 7, 3, spread=0.7, seed=3)
+    th.testing.assert_close(
+        information_gain_from_variance(mean, logvar.exp(), estimator),
+        information_gain(mean, logvar, estimator),
+    )
+
+
+@pytest.mark.parametrize("name", ["info", "variance"])
+def test_epistemic_value_from_variances_adds_the_floor_to_the_variances(name):
+    # The floor in log space, independently: ln(var + f) = logaddexp(logvar, ln f).
+    mean, logvar = random_members(4, 6, 2, spread=0.5, seed=4)
+    objective = Objective(name, ig_variance_floor=0.3)
+    expected = (
+        ensemble_variance(logvar)
+        if name == "variance"
+        else information_gain(mean, th.logaddexp(logvar, th.tensor(0.3).log()))
+    )
+    th.testing.assert_close(objective.epistemic_value_from_variance(mean, logvar.exp()), expected)
+    th.testing.assert_close(objective.epistemic_value(mean, logvar), expected)
 
 
 def test_feef_kl_matches_torch_distributions():
