@@ -2,7 +2,7 @@
 
 The E members are particles of p(theta | D). Every member predicts a diagonal Gaussian over the *state
 delta* s_{t+1} - s_t. All members are evaluated together: weights are stacked along a leading ensemble
-dimension and every layer is one batched matmul (``th.baddbmm``), never a Python loop over members.
+dimension and every layer is one batched matmul (``th.bmm``), never a Python loop over members.
 """
 
 from __future__ import annotations
@@ -70,7 +70,9 @@ class EnsembleLinear(CastableWeights, nn.Module):
         weights' dtype."""
         n = x.shape[0]
         weight, bias = self.weights()
-        return th.baddbmm(bias[:n], x, weight[:n])
+        # The bias is added after the matmul, not by baddbmm (which first copies it into the output): in a
+        # compiled rollout the add then fuses into the activation's pass.
+        return th.bmm(x, weight[:n]) + bias[:n]
 
 
 class GaussianEnsemble(nn.Module):
@@ -192,7 +194,7 @@ class GaussianEnsemble(nn.Module):
         """The mean half of :meth:`moments` alone, (E', B, S): the head's mean columns, without the
         log-variance and its clamps (member-mean particles never use them)."""
         n, (weight, bias) = features.shape[0], self.head.weights()
-        mean = th.baddbmm(bias[:n, :, : self.state_dim], features, weight[:n, :, : self.state_dim])
+        mean = th.bmm(features, weight[:n, :, : self.state_dim]) + bias[:n, :, : self.state_dim]
         return mean.to(self.max_logvar.dtype)
 
     @contextmanager
