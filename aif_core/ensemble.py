@@ -137,6 +137,11 @@ class GaussianEnsemble(nn.Module):
             self.max_logvar.fill_(self.init_max_logvar)
             self.min_logvar.fill_(self.init_min_logvar)
 
+    @property
+    def widest_layer(self) -> int:
+        """The largest output width of the layers (hidden or head): the widest activation per row."""
+        return max(layer.weight.shape[-1] for layer in [*self.hidden, self.head])
+
     def fit_normalizers(self, states: th.Tensor, actions: th.Tensor, next_states: th.Tensor) -> None:
         """Fit the input and target statistics to a data set of transitions."""
         self.input_normalizer.fit(th.cat([states, actions], -1))
