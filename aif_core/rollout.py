@@ -189,20 +189,27 @@ def _score_mixture(
     return SequenceScores(objective.combine(extrinsic, epistemic), extrinsic, epistemic)
 
 
-#: On CPU a step runs its rows in blocks whose widest activation holds at most this many floats (1 MiB),
-#: so that each layer's output is still in cache when the next layer reads it: on the Half-Cheetah-sized
-#: problem (5 members x 700 rows x 400 units) this raised the ensemble's share of the matmul peak from 68%
-#: to 77% compiled (blocks of 175 rows). Smaller problems (the cpu profile's) fit in one block.
+#: A compiled rollout on CPU runs each step's rows in blocks whose widest activation holds at most this many
+#: floats (1 MiB), so that each matmul's output is still in cache when the fused pass after it (bias,
+#: activation) and the next matmul read it. Half-Cheetah-sized plan, 1 thread: 12.9 -> 9.5 s (blocks of 131
+#: rows); the eager rollout gained 2% with 1 thread and lost 5% with 2, so it keeps one block. The cpu
+#: profile's sizes fit in one block anyway.
 CPU_BLOCK_FLOATS = 2**18
 
 
-def row_blocks(n_rows: int, row_floats: int, device: th.device) -> list[slice]:
-    """Slices of ``n_rows`` rows, each of at most :data:`CPU_BLOCK_FLOATS` / ``row_floats`` rows on CPU
-    (``row_floats``: the floats one row occupies in the widest activation); one slice elsewhere (a GPU
-    wants the largest batches)."""
-    if device.type != "cpu":
+def step_block_rows(ensemble: GaussianEnsemble, device: th.device) -> int | None:
+    """Rows per block of a member-fixed step: while ``torch.compile`` traces on CPU, as many as keep the
+    widest activation of all predicting members within :data:`CPU_BLOCK_FLOATS`; else None, one block
+    (eager operators make one pass per operator whatever the blocks, and a GPU wants the largest batches)."""
+    if device.type != "cpu" or not th.compiler.is_compiling():
+        return None
+    return max(1, CPU_BLOCK_FLOATS // (ensemble.n_members * ensemble.widest_layer))
+
+
+def row_blocks(n_rows: int, size: int | None) -> list[slice]:
+    """Slices of ``n_rows`` rows, each of at most ``size`` rows (None: one slice)."""
+    if size is None:
         return [slice(0, n_rows)]
-    size = max(1, CPU_BLOCK_FLOATS // max(1, row_floats))
     return [slice(i, min(i + size, n_rows)) for i in range(0, n_rows, size)]
 
 
@@ -219,7 +226,8 @@ def member_fixed_step(
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
     """One imagined step of member-fixed particles (:func:`member_fixed_rollout` runs it H times).
 
-    Rows are independent, so they run in blocks (:func:`row_blocks`), which changes nothing but speed.
+    Rows are independent, so a compiled step runs them in blocks (:func:`step_block_rows`), which
+    changes nothing but speed.
 
     :param ensemble: the transition model.
     :param reward_fn: learned reward model or user function, called as ``reward_fn(s, a, s_next)`` and
@@ -235,16 +243,16 @@ def member_fixed_step(
     :param generator: random generator, used by the ``knn`` estimator only.
     :return: next states (E, M, S), extrinsic values (E * M,) in float64, epistemic values (K,) or None.
     """
-    row_floats = ensemble.n_members * ensemble.widest_layer
+    block = step_block_rows(ensemble, states.device)
     epistemic = None
     if probe_states is not None:
         values = []
-        for rows in row_blocks(probe_states.shape[0], row_floats, states.device):
+        for rows in row_blocks(probe_states.shape[0], block):
             moments = ensemble.mean_variance(ensemble.features(probe_states[rows], probe_actions[rows]))
             values.append(objective.epistemic_value_from_variance(*moments, generator))
         epistemic = _cat(values, 0)
     blocks = []
-    for rows in row_blocks(states.shape[1], row_floats, states.device):
+    for rows in row_blocks(states.shape[1], block):
         block_noise = None if noise is None else noise[:, rows]
         blocks.append(_particle_step(ensemble, reward_fn, states[:, rows], actions[:, rows], block_noise))
     next_states = _cat([block[0] for block in blocks], 1)

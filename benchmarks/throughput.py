@@ -17,7 +17,9 @@ b. planner: ``SequencePlanner.plan`` on a Half-Cheetah-sized problem (17-d state
 c. decisions: ms per ``policy.plan`` of the cpu profile's agents as the benchmark jobs build them (AIF,
    CEM-MPC and CHI on Half-Cheetah run, AIF on Mountain Car), eager, compiled and with bfloat16 matmuls,
    interleaved; the compile time (first compiled plan minus an eager one) and the plans after which
-   compiling pays off.
+   compiling pays off. With ``--baseline PATH`` (another checkout, e.g. a git worktree of an earlier
+   commit) also that checkout's eager plans of the same agents, timed in a worker process between this
+   run's plans (:mod:`benchmarks.agent_timing`).
    Then where an AIF decision's time goes: the same agents without their epistemic term, and also with a
    reward that costs nothing, interleaved; the differences are the probe with the information gain and
    the reward model (:func:`decision_parts`).
@@ -53,6 +55,7 @@ from aif_core import (
     check_matmul_dtype,
     score_sequences,
 )
+from benchmarks.agent_timing import BaselinePlans, benchmark_agent, plan_seconds
 from benchmarks.machine import commit_info, device_problem, machine_info
 from benchmarks.store import now, write_report
 
@@ -163,15 +166,17 @@ def build_planner(
 def planner_flops(
     config: PlannerConfig = HALF_CHEETAH, repeats: int = 3, device: str = "cpu", compiled: bool = False
 ) -> dict[str, Any]:
-    """Time ``SequencePlanner.plan`` (after a one-iteration warm-up, which compiles the step with
-    ``compiled``) and report the achieved matmul FLOP/s.
+    """Time ``SequencePlanner.plan`` (after a one-iteration warm-up, which compiles the rollout with
+    ``compiled``; ``warmup_s`` is its time) and report the achieved matmul FLOP/s.
 
     On a shared machine the available compute drifts during a run, so every call is bracketed by two short
     peak measurements and also compared with their mean: ``share_median`` is the median over calls of
     planner FLOP/s / peak FLOP/s at that moment.
     """
     plan, flops = build_planner(config, th.device(device), compiled)
+    start = time.perf_counter()
     plan(1)
+    warmup_s = time.perf_counter() - start
     times, shares = [], []
     for _ in range(repeats):
         before = peak_matmul_flops(repeats=3, device=device)["flops"]
@@ -191,6 +196,7 @@ def planner_flops(
         flops_best=flops / min(times),
         share_per_call=shares,
         share_median=float(np.median(shares)),
+        warmup_s=warmup_s,
     )
 
 
@@ -231,64 +237,52 @@ DECISION_AGENTS = (
 )
 
 
-def _benchmark_agent(algorithm: str, task: str, profile: str, device: str) -> tuple[Any, th.Tensor, Any]:
-    """The planning policy of a benchmark agent (untrained, built as its jobs build it), a start observation
-    and the env (to close)."""
-    from benchmarks.algorithms import ALGORITHMS
-    from benchmarks.profiles import PROFILES
-    from benchmarks.tasks import TASKS, make_env
-
-    prof, spec, algo = PROFILES[profile], TASKS[task], ALGORITHMS[algorithm]
-    env = make_env(spec, prof.settings(task))
-    model = algo.build(env, spec, prof.algorithm_kwargs(algo.family, task), 0, device)
-    policy = model.policy
-    if hasattr(policy, "n_model_fits"):  # CHI plans only after a fit; the cost does not depend on weights
-        policy.n_model_fits.fill_(1)
-    obs = th.as_tensor(env.reset(seed=0)[0][None], dtype=th.float32, device=model.device)
-    return policy, obs, env
-
-
-def _plan_seconds(policy: Any, obs: th.Tensor) -> float:
-    start = time.perf_counter()
-    policy.plan(obs)
-    return time.perf_counter() - start
-
-
 def decision_times(
-    algorithm: str, task: str, profile: str = "cpu", plans: int = 10, device: str = "cpu"
+    algorithm: str,
+    task: str,
+    profile: str = "cpu",
+    plans: int = 10,
+    device: str = "cpu",
+    baseline: Path | None = None,
 ) -> dict[str, Any]:
     """ms per ``policy.plan`` of a benchmark agent (untrained, built as its jobs build it), eager, with the
-    compiled step and with bfloat16 matmuls (eager), interleaved so that a drifting machine load hits all
-    alike.
+    compiled rollout and with bfloat16 matmuls (eager), interleaved so that a drifting machine load hits all
+    alike; with ``baseline`` (another checkout's root) also that checkout's eager plans of the same agent,
+    timed one by one in a worker process between this process's (:class:`BaselinePlans`).
 
     ``compile_s`` is the first compiled plan's time less an eager plan's, compiled with inductor's caches
     off (as on a fresh machine), and ``break_even_plans`` the plans after which the compiled path has saved
     that time (None when it is not faster).
     """
-    policy, obs, env = _benchmark_agent(algorithm, task, profile, device)
+    policy, obs, env = benchmark_agent(algorithm, task, profile, device)
+    base = BaselinePlans(baseline, algorithm, task, profile) if baseline is not None else None
 
-    _plan_seconds(policy, obs)  # warm-up
-    eager_first = _plan_seconds(policy, obs)
+    plan_seconds(policy, obs)  # warm-up
+    eager_first = plan_seconds(policy, obs)
     policy.compiled_rollout = CompiledRollout()
     # A cold compile, as on a fresh machine: dynamo's in-process cache (an earlier agent's graph of the same
     # shapes) and inductor's on-disk caches would hide most of it.
     th._dynamo.reset()
     with th._inductor.config.patch(force_disable_caches=True):
-        first = _plan_seconds(policy, obs)
-    eager, compiled, low = [], [], []
+        first = plan_seconds(policy, obs)
+    eager, compiled, low, before = [], [], [], []
     for _ in range(plans):
         rollout, policy.compiled_rollout = policy.compiled_rollout, None
-        eager.append(_plan_seconds(policy, obs))
+        eager.append(plan_seconds(policy, obs))
         policy.matmul_dtype = th.bfloat16
-        low.append(_plan_seconds(policy, obs))
+        low.append(plan_seconds(policy, obs))
         policy.matmul_dtype, policy.compiled_rollout = None, rollout
-        compiled.append(_plan_seconds(policy, obs))
+        compiled.append(plan_seconds(policy, obs))
+        if base is not None:
+            before.append(base())
     env.close()
+    if base is not None:
+        base.close()
     eager_ms, compiled_ms = 1e3 * float(np.median(eager)), 1e3 * float(np.median(compiled))
     bfloat16_ms = 1e3 * float(np.median(low))
     compile_s = max(0.0, first - eager_first)
     saved_ms = eager_ms - compiled_ms
-    return dict(
+    result = dict(
         algorithm=algorithm,
         task=task,
         plans=plans,
@@ -301,6 +295,14 @@ def decision_times(
         break_even_plans=int(np.ceil(1e3 * compile_s / saved_ms)) if saved_ms > 0 else None,
         fallback_reason=policy.compiled_rollout.fallback_reason,
     )
+    if before:
+        baseline_ms = 1e3 * float(np.median(before))
+        result.update(
+            baseline_ms=baseline_ms,
+            eager_vs_baseline=baseline_ms / eager_ms,
+            compiled_vs_baseline=baseline_ms / compiled_ms,
+        )
+    return result
 
 
 #: Tasks of :func:`decision_parts` (the AIF agents of :data:`DECISION_AGENTS`).
@@ -322,7 +324,7 @@ def decision_parts(
     candidate and the information gain), ``reward_ms`` (the learned reward model) and ``particles_ms``
     (what is left: each member on its own particles, and the planner).
     """
-    policy, obs, env = _benchmark_agent(algorithm, task, profile, device)
+    policy, obs, env = benchmark_agent(algorithm, task, profile, device)
     objective, reward_fn = policy.objective, policy.reward_fn
     without_probe = replace(objective, info_weight=0.0)
 
@@ -339,7 +341,7 @@ def decision_parts(
         for repeat in range(plans + 1):  # the first round warms each variant up
             for name, (variant_objective, variant_reward) in variants.items():
                 policy.objective, policy.reward_fn = variant_objective, variant_reward
-                seconds = _plan_seconds(policy, obs)
+                seconds = plan_seconds(policy, obs)
                 if repeat:
                     times[name].append(seconds)
     finally:
@@ -476,6 +478,27 @@ def _machine(m: dict[str, Any]) -> str:
     )
 
 
+def baseline_lines(decisions: dict[str, Any]) -> list[str]:
+    """The report's lines on the decisions against a baseline checkout (none without one)."""
+    if "baseline" not in decisions:
+        return []
+    lines = [
+        "",
+        f"Against the eager plans of {_commit(decisions['baseline'])} (the same agents built by that "
+        "checkout, timed in a worker process between this run's plans, 1 thread; target: compiled "
+        ">= 2x):",
+        "",
+        "| agent | task | baseline eager ms / plan | eager: speedup | compiled: speedup |",
+        "|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {d['algorithm']} | {d['task']} | {d['baseline_ms']:.1f} | {d['eager_vs_baseline']:.2f} | "
+        f"{d['compiled_vs_baseline']:.2f} |"
+        for d in decisions["agents"]
+    ]
+    return lines
+
+
 def markdown(result: dict[str, Any]) -> str:
     """The results as a short markdown page."""
     act, sac = result["acting"], result["sac"]
@@ -498,7 +521,8 @@ def markdown(result: dict[str, Any]) -> str:
             lines.append(
                 f"| {run['threads']} | {peak['flops'] / 1e9:.1f} GFLOP/s | {label} | "
                 f"{plan['flops_median'] / 1e9:.1f} GFLOP/s "
-                f"({plan['median_s']:.1f} s per plan, {plan['matmul_flops_per_plan'] / 1e9:.0f} GFLOP) | "
+                f"({plan['median_s']:.1f} s per plan, {plan['matmul_flops_per_plan'] / 1e9:.0f} GFLOP; "
+                f"warm-up {plan['warmup_s']:.0f} s) | "
                 f"{100 * plan['flops_median'] / peak['flops']:.0f}% "
                 f"(best call {100 * plan['flops_best'] / peak['flops']:.0f}%) | "
                 f"{100 * plan['share_median']:.0f}% (calls: {calls}) |"
@@ -530,6 +554,7 @@ def markdown(result: dict[str, Any]) -> str:
             f"{d['speedup']:.2f} | {d['compile_s']:.1f} | {pays} | {d['bfloat16_ms']:.1f} | "
             f"{d['bfloat16_speedup']:.2f} |"
         )
+    lines += baseline_lines(decisions)
     parts = result["decision_parts"]
     lines += [
         "",
@@ -597,10 +622,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--threads", type=int, nargs="+", default=None, help="thread counts of (b) (default: all cores, 1)"
     )
+    parser.add_argument(
+        "--baseline",
+        type=Path,
+        default=None,
+        help="root of another checkout (e.g. a git worktree of an earlier commit) whose eager decisions (c) "
+        "are timed beside this one's",
+    )
     args = parser.parse_args(argv)
     problem = device_problem(args.device)
     if problem is not None:
         parser.error(problem)
+    if args.baseline is not None and not (args.baseline / "benchmarks" / "algorithms.py").is_file():
+        parser.error(
+            f"--baseline {args.baseline} is not a checkout of this project (no benchmarks/algorithms.py)"
+        )
     cores = os.cpu_count() or 1
     result: dict[str, Any] = dict(
         date=now(),
@@ -629,8 +665,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     # Benchmark jobs run one thread each: the decisions are timed as they run there.
     th.set_num_threads(1)
     result["decisions"] = dict(
-        threads=1, agents=[decision_times(a, t, device=args.device) for a, t in DECISION_AGENTS]
+        threads=1,
+        agents=[decision_times(a, t, device=args.device, baseline=args.baseline) for a, t in DECISION_AGENTS],
     )
+    if args.baseline is not None:
+        result["decisions"]["baseline"] = commit_info(args.baseline)
     for d in result["decisions"]["agents"]:
         speed = f"{d['speedup']:.2f}x compiled, {d['compile_s']:.0f} s to compile"
         print(f"{d['algorithm']} on {d['task']}: {speed}", flush=True)

@@ -139,3 +139,14 @@ def test_a_corrupt_line_is_reported_with_the_job_and_the_line(results_dir: Path)
         f.write('{"type": "start"}\n{"type": "epi')
     assert store.scan_records(path) == ([{"type": "start"}], None)
     assert store.load_job(path).describe() == "quick/test/mountain_car/aif/seed0.jsonl"
+
+
+def test_throughput_cli_refuses_a_baseline_that_is_not_a_checkout(
+    capsys: pytest.CaptureFixture, tmp_path: Path
+):
+    from benchmarks.throughput import main as throughput_main
+
+    with pytest.raises(SystemExit) as exit_info:
+        throughput_main(["--baseline", str(tmp_path), "--results-dir", str(tmp_path)])
+    assert exit_info.value.code == 2 and "is not a checkout of this project" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())

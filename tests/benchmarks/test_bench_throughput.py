@@ -26,6 +26,7 @@ def test_planner_flops_fields(matmul_dtype) -> None:
     assert result["config"]["matmul_dtype"] == matmul_dtype
     assert len(result["times_s"]) == 2 and len(result["share_per_call"]) == 2
     assert result["flops_best"] >= result["flops_median"] > 0 and result["share_median"] > 0
+    assert result["warmup_s"] > 0
 
 
 def test_throughput_suite_test_profile(tmp_path) -> None:
@@ -89,3 +90,21 @@ def test_decision_parts_split_an_aif_decision_into_particles_reward_and_probe(on
     # The probe evaluates every member on a second set of 17-d states and the information gain compares
     # them: about half of a Half-Cheetah plan, far from free.
     assert result["probe_ms"] > 0.1 * result["full_ms"]
+
+
+def test_decision_times_against_a_baseline_checkout_time_its_plans_in_a_worker(one_thread) -> None:
+    from pathlib import Path
+
+    from benchmarks.throughput import baseline_lines, decision_times
+
+    # This checkout as its own baseline: the worker builds the same agent and plans as this process does.
+    root = Path(__file__).resolve().parents[2]
+    result = decision_times("aif", "mountain_car", profile="test", plans=2, baseline=root)
+    assert result["baseline_ms"] > 0
+    assert result["eager_vs_baseline"] == result["baseline_ms"] / result["eager_ms"]
+    assert result["compiled_vs_baseline"] == result["baseline_ms"] / result["compiled_ms"]
+    # The same code in two processes, each on one thread: within a factor 3 on a quiet or a busy machine.
+    assert 1 / 3 < result["eager_vs_baseline"] < 3
+    page = "\n".join(baseline_lines(dict(agents=[result], baseline=dict(commit="0" * 40, dirty=False))))
+    assert "Against the eager plans of `000000000000`" in page and f"{result['baseline_ms']:.1f}" in page
+    assert baseline_lines(dict(agents=[result])) == []  # no baseline, no section

@@ -18,7 +18,7 @@ from aif_core import (
     score_sequences,
 )
 from aif_core import rollout as rollout_module
-from aif_core.rollout import CPU_BLOCK_FLOATS, row_blocks
+from aif_core.rollout import CPU_BLOCK_FLOATS, row_blocks, step_block_rows
 from aif_core.training import gaussian_nll, reward_loss, split_holdout
 
 
@@ -264,31 +264,43 @@ def test_reward_objective_rollout_uses_one_member_and_stays_differentiable():
 
 def test_row_blocks_partition_the_rows():
     for n_rows in (1, 7, 700):
-        blocks = row_blocks(n_rows, 2000, th.device("cpu"))
-        size = CPU_BLOCK_FLOATS // 2000
-        assert [i for b in blocks for i in range(n_rows)[b]] == list(range(n_rows))
-        assert all(b.stop - b.start <= size for b in blocks)
-    assert len(row_blocks(700, 2000, th.device("cpu"))) == -(-700 // size) > 1
-    assert row_blocks(700, 2000, th.device("meta")) == [slice(0, 700)]  # not a CPU: one batch
+        for size in (1, 131, 1000):
+            blocks = row_blocks(n_rows, size)
+            assert [i for b in blocks for i in range(n_rows)[b]] == list(range(n_rows))
+            assert all(b.stop - b.start <= size for b in blocks) and len(blocks) == -(-n_rows // size)
+    assert row_blocks(700, None) == [slice(0, 700)]
+
+
+def test_steps_are_blocked_only_while_compiling_on_cpu(monkeypatch):
+    ensemble = GaussianEnsemble(17, 6, ensemble_size=5, hidden_sizes=(400, 400))
+    assert step_block_rows(ensemble, th.device("cpu")) is None  # eager: one block
+    monkeypatch.setattr(th.compiler, "is_compiling", lambda: True)
+    assert step_block_rows(ensemble, th.device("cpu")) == CPU_BLOCK_FLOATS // (5 * 400)
+    assert step_block_rows(ensemble, th.device("meta")) is None  # not a CPU: one batch
 
 
 @pytest.mark.parametrize("propagation", ["mean", "ts"])
-@pytest.mark.parametrize("compiled", [False, True])
-def test_scores_in_row_blocks_equal_the_scores_in_one_block(monkeypatch, propagation, compiled):
+def test_compiled_scores_in_row_blocks_equal_the_eager_scores(monkeypatch, propagation):
     th.manual_seed(0)
     ensemble = GaussianEnsemble(3, 2, ensemble_size=4, hidden_sizes=(16, 16))
     reward = RewardModel(3, 2, hidden_sizes=(16,), next_state=True)
     ensemble.fit_normalizers(th.randn(50, 3) * 3 + 1, th.rand(50, 2), th.randn(50, 3) * 2)
     objective = Objective("feef", preferred_reward=None, ig_variance_floor=0.3)
     states, actions = th.randn(2, 3), th.rand(2, 10, 4, 2) * 2 - 1
+    # 3 rows per block: 14 blocks of the 40 particles per member, 7 of the 20 probe rows.
+    monkeypatch.setattr(rollout_module, "CPU_BLOCK_FLOATS", 3 * ensemble.n_members * ensemble.widest_layer)
+    sizes = []
+    traced = rollout_module.step_block_rows
+    monkeypatch.setattr(
+        rollout_module, "step_block_rows", lambda *args: sizes.append(traced(*args)) or sizes[-1]
+    )
     scores = []
-    for floats in (10**9, 3 * ensemble.n_members * ensemble.widest_layer):  # one block, then 3 rows each
-        monkeypatch.setattr(rollout_module, "CPU_BLOCK_FLOATS", floats)
+    for rollout in (None, CompiledRollout()):
         with th.no_grad():
-            scores.append(score_sequences(ensemble, reward, objective, states, actions, 8,
-                                          th.Generator().manual_seed(1), propagation,
-                                          rollout=CompiledRollout() if compiled else None))  # fmt: skip
-    assert len(row_blocks(2 * 10 * 2, ensemble.n_members * ensemble.widest_layer, th.device("cpu"))) == 14
+            generator = th.Generator().manual_seed(1)
+            scores.append(score_sequences(ensemble, reward, objective, states, actions, 8, generator,
+                                          propagation, rollout=rollout))  # fmt: skip
+    assert None in sizes and 3 in sizes  # the eager rollout ran one block, the compiled one blocks of 3
     for name in ("score", "extrinsic", "epistemic"):
         th.testing.assert_close(getattr(scores[1], name), getattr(scores[0], name), rtol=1e-5, atol=1e-5)
     assert scores[0].epistemic.abs().min() > 0

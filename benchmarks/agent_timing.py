@@ -1,0 +1,100 @@
+"""A benchmark agent's planning policy, built as its jobs build it, and the time of one of its plans; also
+the worker that times the same agent's eager plans in another checkout (``python -m benchmarks.throughput
+--baseline PATH``), so that a speedup over an earlier commit is measured in one run, plan by plan.
+
+The worker runs this file as a script with that checkout first on the path, so it imports that checkout's
+``benchmarks`` and libraries: it needs only their ``ALGORITHMS``, ``PROFILES``, ``TASKS``, ``make_env`` and
+the policy's ``plan``, which every commit since the cpu profile has.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch as th
+
+
+def benchmark_agent(algorithm: str, task: str, profile: str, device: str) -> tuple[Any, th.Tensor, Any]:
+    """The planning policy of a benchmark agent (untrained, built as its jobs build it), a start observation
+    and the env (to close)."""
+    from benchmarks.algorithms import ALGORITHMS
+    from benchmarks.profiles import PROFILES
+    from benchmarks.tasks import TASKS, make_env
+
+    prof, spec, algo = PROFILES[profile], TASKS[task], ALGORITHMS[algorithm]
+    env = make_env(spec, prof.settings(task))
+    model = algo.build(env, spec, prof.algorithm_kwargs(algo.family, task), 0, device)
+    policy = model.policy
+    if hasattr(policy, "n_model_fits"):  # CHI plans only after a fit; the cost does not depend on weights
+        policy.n_model_fits.fill_(1)
+    obs = th.as_tensor(env.reset(seed=0)[0][None], dtype=th.float32, device=model.device)
+    return policy, obs, env
+
+
+def plan_seconds(policy: Any, obs: th.Tensor) -> float:
+    """Wall time of one ``policy.plan``."""
+    start = time.perf_counter()
+    policy.plan(obs)
+    return time.perf_counter() - start
+
+
+#: The worker's answer lines start with this (libraries may print to stdout too).
+_ANSWER = "plan-seconds "
+
+
+class BaselinePlans:
+    """The same agent in another checkout, eager, in a worker process on one thread: each call times one of
+    its plans there, so that its plans interleave with this process's and a drifting load hits both alike.
+
+    :param checkout: the other checkout's root (e.g. ``git worktree add /tmp/base 858202e``).
+    :param algorithm: benchmark algorithm name.
+    :param task: benchmark task name.
+    :param profile: benchmark profile name.
+    """
+
+    def __init__(self, checkout: Path, algorithm: str, task: str, profile: str) -> None:
+        env = {**os.environ, "PYTHONPATH": str(checkout), "OMP_NUM_THREADS": "1"}
+        self._worker = subprocess.Popen(
+            [sys.executable, __file__, algorithm, task, profile],
+            cwd=checkout,
+            env=env,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+
+    def __call__(self) -> float:
+        assert self._worker.stdin is not None and self._worker.stdout is not None
+        self._worker.stdin.write("plan\n")
+        self._worker.stdin.flush()
+        for line in self._worker.stdout:
+            if line.startswith(_ANSWER):
+                return float(line[len(_ANSWER) :])
+        raise RuntimeError(f"the baseline worker exited with status {self._worker.wait()} before answering")
+
+    def close(self) -> None:
+        """End the worker."""
+        if self._worker.stdin is not None:
+            self._worker.stdin.close()
+        self._worker.wait(timeout=60)
+
+
+def _worker(algorithm: str, task: str, profile: str) -> None:
+    th.set_num_threads(1)
+    policy, obs, env = benchmark_agent(algorithm, task, profile, "cpu")
+    plan_seconds(policy, obs)  # warm-up, as for this process's variants
+    for _ in sys.stdin:
+        print(f"{_ANSWER}{plan_seconds(policy, obs)!r}", flush=True)
+    env.close()
+
+
+if __name__ == "__main__":
+    # Python put this file's folder first on the path: drop it, so that only the checkout's modules import.
+    here = Path(__file__).resolve().parent
+    sys.path[:] = [entry for entry in sys.path if Path(entry or ".").resolve() != here]
+    _worker(*sys.argv[1:4])
