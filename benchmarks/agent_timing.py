@@ -1,10 +1,13 @@
 """A benchmark agent's planning policy, built as its jobs build it, and the time of one of its plans; also
-the worker that times the same agent's eager plans in another checkout (``python -m benchmarks.throughput
---baseline PATH``), so that a speedup over an earlier commit is measured in one run, plan by plan.
+the workers that time an agent's plans in a checkout of this project (``python -m benchmarks.throughput
+--baseline PATH``), so that a speedup over an earlier commit is measured in one run, plan by plan, each
+side in a fresh process of its own (a process that has run other planners, as the harness has, plans
+measurably slower than a fresh one).
 
-The worker runs this file as a script with that checkout first on the path, so it imports that checkout's
-``benchmarks`` and libraries: it needs only their ``ALGORITHMS``, ``PROFILES``, ``TASKS``, ``make_env`` and
-the policy's ``plan``, which every commit since the cpu profile has.
+A worker runs this file as a script with its checkout first on the path, so it imports that checkout's
+``benchmarks`` and libraries: eager, it needs only their ``ALGORITHMS``, ``PROFILES``, ``TASKS``,
+``make_env`` and the policy's ``plan``, which every commit since the cpu profile has; compiled, also
+``aif_core.CompiledRollout``.
 """
 
 from __future__ import annotations
@@ -47,20 +50,24 @@ def plan_seconds(policy: Any, obs: th.Tensor) -> float:
 _ANSWER = "plan-seconds "
 
 
-class BaselinePlans:
-    """The same agent in another checkout, eager, in a worker process on one thread: each call times one of
-    its plans there, so that its plans interleave with this process's and a drifting load hits both alike.
+class CheckoutPlans:
+    """An agent of a checkout in a worker process on one thread: each call times one of its plans there, so
+    that the plans of several workers interleave and a drifting load hits them alike.
 
-    :param checkout: the other checkout's root (e.g. ``git worktree add /tmp/base 858202e``).
+    :param checkout: the checkout's root (this one, or e.g. ``git worktree add /tmp/base 858202e``).
     :param algorithm: benchmark algorithm name.
     :param task: benchmark task name.
     :param profile: benchmark profile name.
+    :param compiled: plan with the compiled rollout (``compile_rollout``); compiled before the first call.
     """
 
-    def __init__(self, checkout: Path, algorithm: str, task: str, profile: str) -> None:
+    def __init__(
+        self, checkout: Path, algorithm: str, task: str, profile: str, compiled: bool = False
+    ) -> None:
         env = {**os.environ, "PYTHONPATH": str(checkout), "OMP_NUM_THREADS": "1"}
+        mode = "compiled" if compiled else "eager"
         self._worker = subprocess.Popen(
-            [sys.executable, __file__, algorithm, task, profile],
+            [sys.executable, __file__, algorithm, task, profile, mode],
             cwd=checkout,
             env=env,
             stdin=subprocess.PIPE,
@@ -75,7 +82,7 @@ class BaselinePlans:
         for line in self._worker.stdout:
             if line.startswith(_ANSWER):
                 return float(line[len(_ANSWER) :])
-        raise RuntimeError(f"the baseline worker exited with status {self._worker.wait()} before answering")
+        raise RuntimeError(f"the planning worker exited with status {self._worker.wait()} before answering")
 
     def close(self) -> None:
         """End the worker."""
@@ -84,10 +91,15 @@ class BaselinePlans:
         self._worker.wait(timeout=60)
 
 
-def _worker(algorithm: str, task: str, profile: str) -> None:
+def _worker(algorithm: str, task: str, profile: str, mode: str) -> None:
     th.set_num_threads(1)
     policy, obs, env = benchmark_agent(algorithm, task, profile, "cpu")
-    plan_seconds(policy, obs)  # warm-up, as for this process's variants
+    if mode == "compiled":
+        from aif_core import CompiledRollout
+
+        policy.compiled_rollout = CompiledRollout()
+    for _ in range(3):  # warm-up (and compile), as for the harness's in-process variants
+        plan_seconds(policy, obs)
     for _ in sys.stdin:
         print(f"{_ANSWER}{plan_seconds(policy, obs)!r}", flush=True)
     env.close()
@@ -97,4 +109,4 @@ if __name__ == "__main__":
     # Python put this file's folder first on the path: drop it, so that only the checkout's modules import.
     here = Path(__file__).resolve().parent
     sys.path[:] = [entry for entry in sys.path if Path(entry or ".").resolve() != here]
-    _worker(*sys.argv[1:4])
+    _worker(*sys.argv[1:5])

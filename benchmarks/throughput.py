@@ -18,8 +18,8 @@ c. decisions: ms per ``policy.plan`` of the cpu profile's agents as the benchmar
    CEM-MPC and CHI on Half-Cheetah run, AIF on Mountain Car), eager, compiled and with bfloat16 matmuls,
    interleaved; the compile time (first compiled plan minus an eager one) and the plans after which
    compiling pays off. With ``--baseline PATH`` (another checkout, e.g. a git worktree of an earlier
-   commit) also that checkout's eager plans of the same agents, timed in a worker process between this
-   run's plans (:mod:`benchmarks.agent_timing`).
+   commit) also that checkout's eager plans of the same agents against this one's, eager and compiled,
+   each in a fresh worker process, interleaved plan by plan (:func:`baseline_times`).
    Then where an AIF decision's time goes: the same agents without their epistemic term, and also with a
    reward that costs nothing, interleaved; the differences are the probe with the information gain and
    the reward model (:func:`decision_parts`).
@@ -55,11 +55,13 @@ from aif_core import (
     check_matmul_dtype,
     score_sequences,
 )
-from benchmarks.agent_timing import BaselinePlans, benchmark_agent, plan_seconds
+from benchmarks.agent_timing import CheckoutPlans, benchmark_agent, plan_seconds
 from benchmarks.machine import commit_info, device_problem, machine_info
 from benchmarks.store import now, write_report
 
 RESULTS = Path(__file__).resolve().parent / "results"
+#: This checkout's root.
+REPO = Path(__file__).resolve().parents[1]
 
 
 @dataclass(frozen=True)
@@ -243,19 +245,16 @@ def decision_times(
     profile: str = "cpu",
     plans: int = 10,
     device: str = "cpu",
-    baseline: Path | None = None,
 ) -> dict[str, Any]:
     """ms per ``policy.plan`` of a benchmark agent (untrained, built as its jobs build it), eager, with the
     compiled rollout and with bfloat16 matmuls (eager), interleaved so that a drifting machine load hits all
-    alike; with ``baseline`` (another checkout's root) also that checkout's eager plans of the same agent,
-    timed one by one in a worker process between this process's (:class:`BaselinePlans`).
+    alike.
 
     ``compile_s`` is the first compiled plan's time less an eager plan's, compiled with inductor's caches
     off (as on a fresh machine), and ``break_even_plans`` the plans after which the compiled path has saved
     that time (None when it is not faster).
     """
     policy, obs, env = benchmark_agent(algorithm, task, profile, device)
-    base = BaselinePlans(baseline, algorithm, task, profile) if baseline is not None else None
 
     plan_seconds(policy, obs)  # warm-up
     eager_first = plan_seconds(policy, obs)
@@ -265,7 +264,7 @@ def decision_times(
     th._dynamo.reset()
     with th._inductor.config.patch(force_disable_caches=True):
         first = plan_seconds(policy, obs)
-    eager, compiled, low, before = [], [], [], []
+    eager, compiled, low = [], [], []
     for _ in range(plans):
         rollout, policy.compiled_rollout = policy.compiled_rollout, None
         eager.append(plan_seconds(policy, obs))
@@ -273,16 +272,12 @@ def decision_times(
         low.append(plan_seconds(policy, obs))
         policy.matmul_dtype, policy.compiled_rollout = None, rollout
         compiled.append(plan_seconds(policy, obs))
-        if base is not None:
-            before.append(base())
     env.close()
-    if base is not None:
-        base.close()
     eager_ms, compiled_ms = 1e3 * float(np.median(eager)), 1e3 * float(np.median(compiled))
     bfloat16_ms = 1e3 * float(np.median(low))
     compile_s = max(0.0, first - eager_first)
     saved_ms = eager_ms - compiled_ms
-    result = dict(
+    return dict(
         algorithm=algorithm,
         task=task,
         plans=plans,
@@ -295,14 +290,38 @@ def decision_times(
         break_even_plans=int(np.ceil(1e3 * compile_s / saved_ms)) if saved_ms > 0 else None,
         fallback_reason=policy.compiled_rollout.fallback_reason,
     )
-    if before:
-        baseline_ms = 1e3 * float(np.median(before))
-        result.update(
-            baseline_ms=baseline_ms,
-            eager_vs_baseline=baseline_ms / eager_ms,
-            compiled_vs_baseline=baseline_ms / compiled_ms,
-        )
-    return result
+
+
+def baseline_times(
+    algorithm: str, task: str, baseline: Path, profile: str = "cpu", plans: int = 10
+) -> dict[str, Any]:
+    """ms per ``policy.plan`` of a benchmark agent in another checkout (``baseline``, eager) and in this one
+    (eager and compiled), each in a fresh worker process on one thread (:class:`CheckoutPlans`), their plans
+    interleaved one by one; the speedups of this checkout over the baseline."""
+    workers = {
+        "baseline": CheckoutPlans(baseline, algorithm, task, profile),
+        "eager": CheckoutPlans(REPO, algorithm, task, profile),
+        "compiled": CheckoutPlans(REPO, algorithm, task, profile, compiled=True),
+    }
+    times: dict[str, list[float]] = {name: [] for name in workers}
+    try:
+        for _ in range(plans):
+            for name, worker in workers.items():
+                times[name].append(worker())
+    finally:
+        for worker in workers.values():
+            worker.close()
+    ms = {name: 1e3 * float(np.median(t)) for name, t in times.items()}
+    return dict(
+        algorithm=algorithm,
+        task=task,
+        plans=plans,
+        baseline_ms=ms["baseline"],
+        eager_ms=ms["eager"],
+        compiled_ms=ms["compiled"],
+        eager_vs_baseline=ms["baseline"] / ms["eager"],
+        compiled_vs_baseline=ms["baseline"] / ms["compiled"],
+    )
 
 
 #: Tasks of :func:`decision_parts` (the AIF agents of :data:`DECISION_AGENTS`).
@@ -482,19 +501,21 @@ def baseline_lines(decisions: dict[str, Any]) -> list[str]:
     """The report's lines on the decisions against a baseline checkout (none without one)."""
     if "baseline" not in decisions:
         return []
+    base = decisions["baseline"]
     lines = [
         "",
-        f"Against the eager plans of {_commit(decisions['baseline'])} (the same agents built by that "
-        "checkout, timed in a worker process between this run's plans, 1 thread; target: compiled "
-        ">= 2x):",
+        f"Against {_commit(base['commit'])} (the same agents in that checkout and in this one, each in a "
+        f"fresh worker process on 1 thread, median of {base['agents'][0]['plans']} plans interleaved one by "
+        "one; target: compiled >= 2x the baseline's eager plans):",
         "",
-        "| agent | task | baseline eager ms / plan | eager: speedup | compiled: speedup |",
-        "|---|---|---|---|---|",
+        "| agent | task | baseline eager ms / plan | eager ms / plan | speedup | compiled ms / plan | "
+        "speedup |",
+        "|---|---|---|---|---|---|---|",
     ]
     lines += [
-        f"| {d['algorithm']} | {d['task']} | {d['baseline_ms']:.1f} | {d['eager_vs_baseline']:.2f} | "
-        f"{d['compiled_vs_baseline']:.2f} |"
-        for d in decisions["agents"]
+        f"| {d['algorithm']} | {d['task']} | {d['baseline_ms']:.1f} | {d['eager_ms']:.1f} | "
+        f"{d['eager_vs_baseline']:.2f} | {d['compiled_ms']:.1f} | {d['compiled_vs_baseline']:.2f} |"
+        for d in base["agents"]
     ]
     return lines
 
@@ -665,11 +686,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     # Benchmark jobs run one thread each: the decisions are timed as they run there.
     th.set_num_threads(1)
     result["decisions"] = dict(
-        threads=1,
-        agents=[decision_times(a, t, device=args.device, baseline=args.baseline) for a, t in DECISION_AGENTS],
+        threads=1, agents=[decision_times(a, t, device=args.device) for a, t in DECISION_AGENTS]
     )
     if args.baseline is not None:
-        result["decisions"]["baseline"] = commit_info(args.baseline)
+        result["decisions"]["baseline"] = dict(
+            commit=commit_info(args.baseline),
+            agents=[baseline_times(a, t, args.baseline) for a, t in DECISION_AGENTS],
+        )
     for d in result["decisions"]["agents"]:
         speed = f"{d['speedup']:.2f}x compiled, {d['compile_s']:.0f} s to compile"
         print(f"{d['algorithm']} on {d['task']}: {speed}", flush=True)

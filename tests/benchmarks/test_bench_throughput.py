@@ -92,19 +92,17 @@ def test_decision_parts_split_an_aif_decision_into_particles_reward_and_probe(on
     assert result["probe_ms"] > 0.1 * result["full_ms"]
 
 
-def test_decision_times_against_a_baseline_checkout_time_its_plans_in_a_worker(one_thread) -> None:
-    from pathlib import Path
+def test_baseline_times_run_both_checkouts_in_workers_and_report_the_speedups() -> None:
+    from benchmarks.throughput import REPO, baseline_lines, baseline_times
 
-    from benchmarks.throughput import baseline_lines, decision_times
-
-    # This checkout as its own baseline: the worker builds the same agent and plans as this process does.
-    root = Path(__file__).resolve().parents[2]
-    result = decision_times("aif", "mountain_car", profile="test", plans=2, baseline=root)
-    assert result["baseline_ms"] > 0
+    # This checkout as its own baseline: its workers build the same agent and plan as this process does.
+    result = baseline_times("aif", "mountain_car", REPO, profile="test", plans=2)
+    assert result["baseline_ms"] > 0 and result["eager_ms"] > 0 and result["compiled_ms"] > 0
     assert result["eager_vs_baseline"] == result["baseline_ms"] / result["eager_ms"]
     assert result["compiled_vs_baseline"] == result["baseline_ms"] / result["compiled_ms"]
-    # The same code in two processes, each on one thread: within a factor 3 on a quiet or a busy machine.
+    # The same code in two fresh processes on one thread each: within a factor 3, quiet machine or busy.
     assert 1 / 3 < result["eager_vs_baseline"] < 3
-    page = "\n".join(baseline_lines(dict(agents=[result], baseline=dict(commit="0" * 40, dirty=False))))
-    assert "Against the eager plans of `000000000000`" in page and f"{result['baseline_ms']:.1f}" in page
-    assert baseline_lines(dict(agents=[result])) == []  # no baseline, no section
+    base = dict(commit=dict(commit="0" * 40, dirty=False), agents=[result])
+    page = "\n".join(baseline_lines(dict(agents=[], baseline=base)))
+    assert "Against `000000000000`" in page and f"{result['baseline_ms']:.1f}" in page
+    assert baseline_lines(dict(agents=[])) == []  # no baseline, no section
