@@ -27,9 +27,9 @@ def machine_info() -> dict[str, Any]:
     )
 
 
-def commit_info(repo: Path = _REPO) -> dict[str, Any] | None:
-    """``{"commit": sha, "dirty": bool}`` of the checkout at ``repo`` (this one by default), or None without
-    git (tolerated).
+def commit_info(repo: Path | None = None) -> dict[str, Any] | None:
+    """``{"commit": sha, "dirty": bool}`` of the checkout at ``repo`` (None: this one), or None without git
+    (tolerated).
 
     ``dirty`` looks at tracked files outside ``benchmarks/results``: a rerun moves the committed job files
     aside (and writes new ones) while it runs, which says nothing about the code that produced them.
@@ -37,7 +37,7 @@ def commit_info(repo: Path = _REPO) -> dict[str, Any] | None:
 
     def git(*args: str) -> str:
         return subprocess.run(
-            ["git", *args], cwd=repo, capture_output=True, text=True, timeout=10, check=True
+            ["git", *args], cwd=repo or _REPO, capture_output=True, text=True, timeout=10, check=True
         ).stdout.strip()
 
     try:

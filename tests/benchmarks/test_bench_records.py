@@ -110,3 +110,6 @@ def test_commit_info_is_dirty_for_code_changes_but_not_for_result_files(tmp_path
     (tmp_path / "code.py").write_text("x = 2\n")
     info = machine.commit_info()
     assert info["dirty"] is True and len(info["commit"]) == 40
+    # Another checkout's (a --baseline of the throughput harness), named explicitly.
+    monkeypatch.setattr(machine, "_REPO", tmp_path / "not-a-checkout")
+    assert machine.commit_info(tmp_path) == info
