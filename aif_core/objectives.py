@@ -287,7 +287,8 @@ class Objective:
         ``"variance"``, the output variance."""
         if self.name == "variance":
             return _summed_variance(var)
-        var = var + self.ig_variance_floor
+        if self.ig_variance_floor > 0:  # no pass over the probe's variances for the thesis' floor of 0
+            var = var + self.ig_variance_floor
         return information_gain_from_variance(mean, var, self.ig_estimator, generator)
 
     def combine(self, extrinsic: th.Tensor, epistemic: th.Tensor) -> th.Tensor:

@@ -57,11 +57,10 @@ from aif_core import (
 )
 from benchmarks.agent_timing import CheckoutPlans, benchmark_agent, plan_seconds
 from benchmarks.machine import commit_info, device_problem, machine_info
+from benchmarks.runners import REPO
 from benchmarks.store import now, write_report
 
 RESULTS = Path(__file__).resolve().parent / "results"
-#: This checkout's root.
-REPO = Path(__file__).resolve().parents[1]
 
 
 @dataclass(frozen=True)
@@ -240,11 +239,7 @@ DECISION_AGENTS = (
 
 
 def decision_times(
-    algorithm: str,
-    task: str,
-    profile: str = "cpu",
-    plans: int = 10,
-    device: str = "cpu",
+    algorithm: str, task: str, profile: str = "cpu", plans: int = 10, device: str = "cpu"
 ) -> dict[str, Any]:
     """ms per ``policy.plan`` of a benchmark agent (untrained, built as its jobs build it), eager, with the
     compiled rollout and with bfloat16 matmuls (eager), interleaved so that a drifting machine load hits all
@@ -311,7 +306,7 @@ def baseline_times(
     finally:
         for worker in workers.values():
             worker.close()
-    ms = {name: 1e3 * float(np.median(t)) for name, t in times.items()}
+    ms = _median_ms(times)
     return dict(
         algorithm=algorithm,
         task=task,
@@ -322,6 +317,11 @@ def baseline_times(
         eager_vs_baseline=ms["baseline"] / ms["eager"],
         compiled_vs_baseline=ms["baseline"] / ms["compiled"],
     )
+
+
+def _median_ms(times: dict[str, list[float]]) -> dict[str, float]:
+    """Median milliseconds of each variant's plan seconds."""
+    return {name: 1e3 * float(np.median(t)) for name, t in times.items()}
 
 
 #: Tasks of :func:`decision_parts` (the AIF agents of :data:`DECISION_AGENTS`).
@@ -366,7 +366,7 @@ def decision_parts(
     finally:
         policy.objective, policy.reward_fn = objective, reward_fn
         env.close()
-    ms = {name: 1e3 * float(np.median(t)) for name, t in times.items()}
+    ms = _median_ms(times)
     return dict(
         algorithm=algorithm,
         task=task,
