@@ -1,14 +1,16 @@
-"""The imagined rollout compiled with ``torch.compile``, with a clean fallback to the eager rollout.
+"""The imagined rollouts compiled with ``torch.compile``, with a clean fallback to their eager forms.
 
 A plan runs :func:`aif_core.rollout.member_fixed_rollout` once per iteration: H imagined steps on small
 tensors. At the cpu profile's sizes most of its time is elementwise passes (normalisers, activations, the
 log-variance clamps, the information gain) and their dispatch, about 230 operators a step, not matmuls.
 Compiled as a whole, the horizon loop is unrolled into one graph and inductor fuses those passes into a few
 C++ loops (it needs only the C++ compiler of the machine); measured paired in one process on AIF's
-Half-Cheetah decision, this was 1.9x faster than eager against 1.4x for compiling one step at a time. The
-compiled rollout computes the same values up to float rounding, its random draws included (inductor
-falls back to aten's random operators); compiling costs tens of seconds once per shape, so it pays off
-only after many plans (the README's throughput paragraph says after how many).
+Half-Cheetah decision, this was 1.9x faster than eager against 1.4x for compiling one step at a time. CHI's
+plan also rolls its actor through the model once (:func:`aif_core.priors.amortised_prior`): H steps of a
+few dozen operators on one state each, pure dispatch, which compiled runs about 7x faster. The compiled
+forms compute the same values up to float rounding, the rollout's random draws included (inductor falls
+back to aten's random operators); compiling costs tens of seconds once per shape, so it pays off only
+after many plans (the README's throughput paragraph says after how many).
 """
 
 from __future__ import annotations
@@ -19,17 +21,54 @@ from typing import Any
 
 import torch as th
 
+from aif_core.priors import amortised_prior
 from aif_core.rollout import SequenceScores, member_fixed_rollout
 
 
-class CompiledRollout:
-    """:func:`aif_core.rollout.member_fixed_rollout`, compiled; called exactly like it.
+class _Compiled:
+    """``fn`` through ``torch.compile``, falling back to ``fn`` for good when the compiler fails (see
+    :class:`CompiledRollout`); ``label`` names it in the warning."""
 
-    The first call compiles for its shapes (static: the horizon loop is unrolled); a call with new shapes
-    compiles again. If a compiled call raises and the eager rollout on the same inputs does not, the
-    compiler was at fault (no C++ compiler, an unsupported platform or operator): the rollout warns once and
-    stays eager from then on, and :attr:`fallback_reason` says why. An error of the inputs themselves is
-    raised by the eager rollout, as it would be without compilation.
+    def __init__(
+        self, fn: Callable[..., Any], label: str, backend: str | Callable[..., Any], mode: str | None
+    ) -> None:
+        self.fn = fn
+        self.label = label
+        self.fallback_reason: str | None = None
+        self._compiled = th.compile(fn, backend=backend, mode=mode, dynamic=False)
+        from torch._inductor import config  # loaded by th.compile's first call anyway; only then, here
+
+        # Inductor's own random numbers would differ from eager's: it falls back to aten's while compiling,
+        # so the compiled rollout draws what the eager one draws from the same generator state.
+        self._compile_options = config.patch(fallback_random=True)
+
+    def __call__(self, *args: Any) -> Any:
+        if self.fallback_reason is not None:
+            return self.fn(*args)
+        try:
+            with self._compile_options:
+                return self._compiled(*args)
+        except Exception as exc:  # compiler or input? The eager form on the same inputs decides
+            result = self.fn(*args)  # raises if the inputs are at fault
+            self.fallback_reason = f"{type(exc).__name__}: {' '.join(str(exc).split())[:300]}"
+            warnings.warn(
+                f"torch.compile of the {self.label} failed ({self.fallback_reason}); planning continues with "
+                f"the eager {self.label}",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+            return result
+
+
+class CompiledRollout:
+    """:func:`aif_core.rollout.member_fixed_rollout`, compiled, called exactly like it; and
+    :meth:`amortised_prior`, :func:`aif_core.priors.amortised_prior` compiled, for CHI's planners.
+
+    The first call of each compiles for its shapes (static: the horizon loop is unrolled); a call with new
+    shapes compiles again. If a compiled call raises and the eager function on the same inputs does not,
+    the compiler was at fault (no C++ compiler, an unsupported platform or operator): that function warns
+    once and stays eager from then on, and :attr:`fallback_reason` says why. An error of the inputs
+    themselves is raised by the eager function, as it would be without compilation.
 
     :param backend: ``torch.compile``'s backend (default ``"inductor"``; ``"aot_eager"`` traces without
         generating code, for debugging).
@@ -40,31 +79,21 @@ class CompiledRollout:
     def __init__(self, backend: str | Callable[..., Any] = "inductor", mode: str | None = None) -> None:
         self.backend = backend
         self.mode = mode
-        #: Why the rollout runs eagerly after a failed compilation, or None while it runs compiled.
-        self.fallback_reason: str | None = None
-        self._compiled = th.compile(member_fixed_rollout, backend=backend, mode=mode, dynamic=False)
-        from torch._inductor import config  # loaded by th.compile's first call anyway; only then, here
+        self._rollout = _Compiled(member_fixed_rollout, "imagined rollout", backend, mode)
+        self._prior = _Compiled(amortised_prior, "amortised prior", backend, mode)
 
-        # Inductor's own random numbers would differ from eager's: it falls back to aten's while compiling,
-        # so the compiled rollout draws what the eager one draws from the same generator state.
-        self._compile_options = config.patch(fallback_random=True)
+    @property
+    def fallback_reason(self) -> str | None:
+        """Why the rollout or the prior runs eagerly after a failed compilation, or None while both run
+        compiled."""
+        return self._rollout.fallback_reason or self._prior.fallback_reason
 
     def __call__(self, *args: Any) -> SequenceScores:
-        if self.fallback_reason is None:
-            try:
-                with self._compile_options:
-                    return self._compiled(*args)
-            except Exception as exc:  # compiler or input? The eager rollout on the same inputs decides
-                result = member_fixed_rollout(*args)  # raises if the inputs are at fault
-                self.fallback_reason = f"{type(exc).__name__}: {' '.join(str(exc).split())[:300]}"
-                warnings.warn(
-                    f"torch.compile of the imagined rollout failed ({self.fallback_reason}); planning "
-                    "continues with the eager rollout",
-                    RuntimeWarning,
-                    stacklevel=2,
-                )
-                return result
-        return member_fixed_rollout(*args)
+        return self._rollout(*args)
+
+    def amortised_prior(self, *args: Any) -> tuple[th.Tensor, th.Tensor]:
+        """:func:`aif_core.priors.amortised_prior`, compiled; called exactly like it."""
+        return self._prior(*args)
 
     @classmethod
     def for_planning(cls, compile_rollout: bool, propagation: str) -> CompiledRollout | None:

@@ -80,9 +80,9 @@ class EFEPlanner(MPCPlannerBase):
             ``"mixture"`` and one per member otherwise.
         propagation (str): ``"mean"`` (default, as ``sb3_aif.AIF``), ``"ts"`` or ``"mixture"``, see
             :mod:`aif_core.rollout`.
-        compile_rollout (bool): run the imagined rollout through ``torch.compile``
-            (:class:`aif_core.CompiledRollout`; ``"mean"``/``"ts"`` only): the same scores, faster once
-            compiled at the first plan. Defaults to False.
+        compile_rollout (bool): run the imagined rollout, and the policy prior's rollout through the model,
+            through ``torch.compile`` (:class:`aif_core.CompiledRollout`; ``"mean"``/``"ts"`` only): the
+            same scores and prior, faster once compiled at the first plan. Defaults to False.
         matmul_dtype (str or torch.dtype, optional): ``"bfloat16"`` or ``"float16"``: the matmuls of the
             ensemble and of a learned reward model in that precision, states and scores in float32
             (:mod:`aif_core.precision`); faster on GPUs and AMX CPUs at large model sizes. Defaults to None
@@ -265,7 +265,8 @@ class EFEPlanner(MPCPlannerBase):
             action = wm.scale_action(out.get(self.prior_action_key)).clamp(-1.0 + 1e-6, 1.0 - 1e-6)
             return action.atanh(), th.zeros_like(action)
 
-        mean, std = amortised_prior(wm.ensemble, policy_fn, states, self.planning_horizon)
+        prior = amortised_prior if self.compiled_rollout is None else self.compiled_rollout.amortised_prior
+        mean, std = prior(wm.ensemble, policy_fn, states, self.planning_horizon)
         if deterministic:
             std = th.full_like(std, self.sequence_planner.init_std)
         return mean, std

@@ -165,10 +165,11 @@ class CHI(PlannedActing, SAC):
     :param reward_next_state: learn the reward as a function of (s_t, a_t, s_{t+1}); False: of (s_t, a_t).
     :param n_elites: of the ``ensemble_size`` members trained, the ``n_elites`` best on the held-out split
         predict (PETS/MBPO's elites; needs ``holdout_ratio > 0``); None: all.
-    :param compile_rollout: run the imagined rollout of "ts"/"mean" particles (the whole horizon) through
-        ``torch.compile`` (:class:`aif_core.CompiledRollout`): the same scores, faster once compiled;
+    :param compile_rollout: run the imagined rollout of "ts"/"mean" particles (the whole horizon), and the
+        actor's rollout through the model for the prior (eq. 6.25), through ``torch.compile``
+        (:class:`aif_core.CompiledRollout`): the same scores and prior, faster once compiled;
         compiling takes about a minute at the first plan (the README's throughput paragraph has the
-        measured break-even). Falls back to the eager rollout, with a warning, where compilation is
+        measured break-even). Each falls back to its eager form, with a warning, where compilation is
         unavailable.
     :param matmul_dtype: ``"bfloat16"`` or ``"float16"``: the planner's matmuls in that precision, as for
         :class:`sb3_aif.AIF` (the ensemble and the learned reward model; SAC's networks stay float32). None:

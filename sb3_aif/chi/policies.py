@@ -98,8 +98,8 @@ class CHIPolicy(ModelScoring, SACPolicy):
     :param gamma: SAC's discount, used with ``terminal_value``.
     :param reward_next_state: the learned reward model scores (s_t, a_t, s_{t+1}) instead of (s_t, a_t).
     :param n_elites: members that predict, the best by held-out error after each fit; None: all.
-    :param compile_rollout: the imagined rollout through ``torch.compile``
-        (:class:`aif_core.CompiledRollout`).
+    :param compile_rollout: the imagined rollout and the prior's rollout (eq. 6.25) through
+        ``torch.compile`` (:class:`aif_core.CompiledRollout`).
     :param matmul_dtype: the planner's matmuls in this precision (``"bfloat16"``, ``"float16"``, or None:
         the parameters'; :mod:`aif_core.precision`).
     :param reward_fn: known reward ``fn(s, a, s_next)`` in place of the learned reward model, or None.
@@ -287,8 +287,10 @@ class CHIPolicy(ModelScoring, SACPolicy):
         return th.cat(self.critic(states, actions), dim=1).min(dim=1).values
 
     def amortised_prior(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """Initial q(a_{t:T}) of the planner, each (B, H, A): the actor rolled through the ensemble (6.25)."""
-        return amortised_prior(self.ensemble, self.policy_moments, states, self.planner.horizon)
+        """Initial q(a_{t:T}) of the planner, each (B, H, A): the actor rolled through the ensemble (6.25),
+        compiled with the rollout (``compile_rollout``)."""
+        prior = amortised_prior if self.compiled_rollout is None else self.compiled_rollout.amortised_prior
+        return prior(self.ensemble, self.policy_moments, states, self.planner.horizon)
 
     def planned_mask(self, init_std: th.Tensor) -> th.Tensor:
         """(B,) which states are planned: all, or with ``std_tol`` those whose mean amortised spread is not

@@ -1,5 +1,5 @@
-"""The compiled imagined rollout (issue 12): the eager rollout's values, its random draws included, and a
-clean fallback."""
+"""The compiled imagined rollout and amortised prior (issue 12): the eager values, the rollout's random
+draws included, and a clean fallback."""
 
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ from aif_core import (
     member_fixed_rollout,
     score_sequences,
 )
+from aif_core.priors import amortised_prior
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +69,8 @@ def _failing_backend(graph, example_inputs):
 def test_a_compiler_failure_falls_back_to_the_eager_rollout_with_a_warning(models):
     args = _rollout_args(models, th.randn(2, 3))
     rollout = CompiledRollout(backend=_failing_backend)
-    with th.no_grad(), pytest.warns(RuntimeWarning, match="planning continues with the eager rollout"):
+    warning = pytest.warns(RuntimeWarning, match="planning continues with the eager imagined rollout")
+    with th.no_grad(), warning:
         result = rollout(*args)
     assert "no C++ compiler here" in rollout.fallback_reason
     expected = member_fixed_rollout(*args)
@@ -76,6 +78,38 @@ def test_a_compiler_failure_falls_back_to_the_eager_rollout_with_a_warning(model
     th.testing.assert_close(result.extrinsic, expected.extrinsic)
     with th.no_grad():
         rollout(*args)  # eager from now on: no second warning
+
+
+def _policy_fn(states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    # A state-dependent pre-squash Gaussian over the 2-d action, wide enough that squashing matters.
+    return th.tanh(states[:, :2]) * 2.0, 0.2 + states[:, 1:].abs()
+
+
+def test_compiled_prior_is_the_eager_prior(models):
+    ensemble, _ = models
+    states = th.randn(4, 3)
+    rollout = CompiledRollout()
+    with th.no_grad():
+        eager = amortised_prior(ensemble, _policy_fn, states, 5)
+        for _ in range(2):  # compiling, then the cached graph
+            compiled = rollout.amortised_prior(ensemble, _policy_fn, states, 5)
+            for c, e in zip(compiled, eager):
+                th.testing.assert_close(c, e, rtol=1e-5, atol=1e-6)
+    assert rollout.fallback_reason is None
+    assert eager[0].std(1).min() > 0  # the imagined states moved the actor's mean along the horizon
+
+
+def test_a_compiler_failure_of_the_prior_falls_back_to_the_eager_prior(models):
+    ensemble, _ = models
+    states = th.randn(2, 3)
+    rollout = CompiledRollout(backend=_failing_backend)
+    warning = pytest.warns(RuntimeWarning, match="planning continues with the eager amortised prior")
+    with th.no_grad(), warning:
+        mean, std = rollout.amortised_prior(ensemble, _policy_fn, states, 3)
+    assert "no C++ compiler here" in rollout.fallback_reason
+    expected = amortised_prior(ensemble, _policy_fn, states, 3)
+    th.testing.assert_close(mean, expected[0])
+    th.testing.assert_close(std, expected[1])
 
 
 def test_bad_inputs_raise_the_eager_error_and_keep_the_compiled_path(models):

@@ -47,6 +47,17 @@ def test_compiled_rollout_scores_as_the_eager_rollout_and_survives_save_load(cls
     assert loaded.compile_rollout and isinstance(loaded.policy.compiled_rollout, CompiledRollout)
 
 
+def test_chi_compiles_its_amortised_prior_with_the_rollout():
+    policy = _model(CHI, compile_rollout=True).policy
+    states = th.randn(3, 3)
+    compiled = [policy.amortised_prior(states) for _ in range(2)]  # compiling, then the cached graph
+    rollout, policy.compiled_rollout = policy.compiled_rollout, None
+    eager = policy.amortised_prior(states)
+    assert rollout.fallback_reason is None
+    for c, e in zip(compiled[0] + compiled[1], eager + eager):
+        th.testing.assert_close(c, e, rtol=1e-5, atol=1e-6)
+
+
 @pytest.mark.parametrize("cls", [AIF, CHI])
 def test_compile_rollout_needs_member_fixed_particles(cls):
     with pytest.raises(ValueError, match="compile_rollout compiles the rollout of member-fixed particles"):

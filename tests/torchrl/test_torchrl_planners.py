@@ -139,6 +139,21 @@ class TestMathsLivesOnce:
         th.testing.assert_close(action, LOW + 0.5 * (result.mean[:, 0] + 1.0) * (HIGH - LOW))
 
 
+def _tanh_normal_actor() -> ProbabilisticActor:
+    net = TensorDictModule(
+        th.nn.Sequential(MLP(in_features=1, out_features=2, num_cells=[8]), NormalParamExtractor()),
+        ["observation"],
+        ["loc", "scale"],
+    )
+    return ProbabilisticActor(
+        net,
+        in_keys=["loc", "scale"],
+        spec=_mock_env().action_spec,
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": LOW, "high": HIGH},
+    )
+
+
 class TestPolicyPrior:
     def _check(self, env, planner):
         td = env.reset(TensorDict({"observation": th.randn(3, 1)}, [3]))
@@ -170,23 +185,7 @@ class TestPolicyPrior:
         th.testing.assert_close(std, core_std)
 
     def test_tanh_normal_actor_prior(self, make_world_model):
-        env = _mock_env()
-        net = TensorDictModule(
-            th.nn.Sequential(MLP(in_features=1, out_features=2, num_cells=[8]), NormalParamExtractor()),
-            ["observation"],
-            ["loc", "scale"],
-        )
-        actor = ProbabilisticActor(
-            net,
-            in_keys=["loc", "scale"],
-            spec=env.action_spec,
-            distribution_class=TanhNormal,
-            distribution_kwargs={"low": LOW, "high": HIGH},
-        )
-        wm = make_world_model(state_dim=1, action_dim=1, action_spec=env.action_spec)
-        planner = EFEPlanner(
-            env, wm, planning_horizon=4, optim_steps=2, num_candidates=16, top_k=4, policy_prior=actor
-        )
+        env, _, planner = _planner(make_world_model, policy_prior=_tanh_normal_actor())
         self._check(env, planner)
 
     def test_confident_prior_barely_moves(self, make_world_model):
@@ -220,6 +219,30 @@ def test_compiled_rollout_gives_the_eager_scores(make_world_model):
     th.testing.assert_close(compiled, eager, rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError, match="member-fixed"):
         _planner(make_world_model, compile_rollout=True, propagation="mixture")
+
+
+_PRIORS = {
+    "loc and scale": lambda: TensorDictModule(
+        lambda obs: (0.3 * obs + 0.2, 0.5 + 0.1 * obs.abs()), ["observation"], ["loc", "scale"]
+    ),
+    "action only": lambda: TensorDictModule(lambda obs: th.tanh(obs) + 0.5, ["observation"], ["action"]),
+    "TanhNormal actor": _tanh_normal_actor,
+}
+
+
+@pytest.mark.parametrize("prior", list(_PRIORS))
+def test_compiled_prior_gives_the_eager_prior(make_world_model, prior):
+    env, wm, planner = _planner(make_world_model, compile_rollout=True, policy_prior=_PRIORS[prior]())
+    td = env.reset(TensorDict({"observation": th.randn(3, 1)}, [3]))
+    # The second call runs the cached graph: the prior's side effect (the action-only prior's flag that
+    # widens the spread) must happen there too.
+    compiled = [planner.prior_moments(td) for _ in range(2)]
+    rollout, planner.compiled_rollout = planner.compiled_rollout, None
+    eager = planner.prior_moments(td)
+    assert rollout.fallback_reason is None
+    for c, e in zip(compiled[0] + compiled[1], eager + eager):
+        th.testing.assert_close(c, e, rtol=1e-5, atol=1e-6)
+    assert eager[1].abs().max() > 0  # the spread, 0 for a collapsed prior, is compared too
 
 
 def test_bfloat16_matmuls_score_as_float32(make_world_model):
