@@ -21,7 +21,11 @@ from typing import Any
 
 import torch as th
 
+from aif_core import rollout
+from aif_core.ensemble import GaussianEnsemble
+from aif_core.objectives import Objective
 from aif_core.priors import amortised_prior
+from aif_core.reward import RewardFn
 from aif_core.rollout import SequenceScores, member_fixed_rollout
 
 
@@ -36,17 +40,18 @@ class _Compiled:
         self.label = label
         self.fallback_reason: str | None = None
         self._compiled = th.compile(fn, backend=backend, mode=mode, dynamic=False)
+
+    def __call__(self, *args: Any, cpp_wrapper: bool = False) -> Any:
+        """``fn(*args)``, compiled; a first call for its shapes compiles, with inductor's C++ wrapper when
+        ``cpp_wrapper`` (see :meth:`CompiledRollout.__call__`)."""
+        if self.fallback_reason is not None:
+            return self.fn(*args)
         from torch._inductor import config  # loaded by th.compile's first call anyway; only then, here
 
         # Inductor's own random numbers would differ from eager's: it falls back to aten's while compiling,
         # so the compiled rollout draws what the eager one draws from the same generator state.
-        self._compile_options = config.patch(fallback_random=True)
-
-    def __call__(self, *args: Any) -> Any:
-        if self.fallback_reason is not None:
-            return self.fn(*args)
         try:
-            with self._compile_options:
+            with config.patch(fallback_random=True, cpp_wrapper=cpp_wrapper):
                 return self._compiled(*args)
         except Exception as exc:  # compiler or input? The eager form on the same inputs decides
             result = self.fn(*args)  # raises if the inputs are at fault
@@ -65,10 +70,11 @@ class CompiledRollout:
     :meth:`amortised_prior`, :func:`aif_core.priors.amortised_prior` compiled, for CHI's planners.
 
     The first call of each compiles for its shapes (static: the horizon loop is unrolled); a call with new
-    shapes compiles again. If a compiled call raises and the eager function on the same inputs does not,
-    the compiler was at fault (no C++ compiler, an unsupported platform or operator): that function warns
-    once and stays eager from then on, and :attr:`fallback_reason` says why. An error of the inputs
-    themselves is raised by the eager function, as it would be without compilation.
+    shapes compiles again, the rollout with inductor's C++ wrapper where its steps run on CPU in one row
+    block (:func:`aif_core.rollout.cpu_block_rows`). If a compiled call raises and the eager function on the
+    same inputs does not, the compiler was at fault (no C++ compiler, an unsupported platform or operator):
+    that function warns once and stays eager from then on, and :attr:`fallback_reason` says why. An error
+    of the inputs themselves is raised by the eager function, as it would be without compilation.
 
     :param backend: ``torch.compile``'s backend (default ``"inductor"``; ``"aot_eager"`` traces without
         generating code, for debugging).
@@ -88,8 +94,25 @@ class CompiledRollout:
         compiled."""
         return self._rollout.fallback_reason or self._prior.fallback_reason
 
-    def __call__(self, *args: Any) -> SequenceScores:
-        return self._rollout(*args)
+    def __call__(
+        self,
+        ensemble: GaussianEnsemble,
+        reward_fn: RewardFn,
+        objective: Objective,
+        states: th.Tensor,
+        actions: th.Tensor,
+        n_particles: int,
+        *rest: Any,
+    ) -> SequenceScores:
+        # Inductor's C++ wrapper calls the kernels from C++ instead of Python, saving a few microseconds a
+        # kernel: at the cpu profile's sizes (one block a step; fresh processes, alternating) AIF's plan
+        # was 5-9% and CEM-MPC's 14% faster, CHI's unchanged. Its compile time grows with the kernels of
+        # the unrolled graph, which row blocks multiply: at the thesis' sizes (27 blocks a step) it
+        # compiled for over 20 minutes, so it is used only where a step is one block.
+        rows_per_member = actions.shape[0] * actions.shape[1] * n_particles // ensemble.n_members
+        one_block = rows_per_member <= rollout.cpu_block_rows(ensemble)
+        args = (ensemble, reward_fn, objective, states, actions, n_particles, *rest)
+        return self._rollout(*args, cpp_wrapper=states.device.type == "cpu" and one_block)
 
     def amortised_prior(self, *args: Any) -> tuple[th.Tensor, th.Tensor]:
         """:func:`aif_core.priors.amortised_prior`, compiled; called exactly like it."""

@@ -203,6 +203,11 @@ def step_block_rows(ensemble: GaussianEnsemble, device: th.device) -> int | None
     (eager operators make one pass per operator whatever the blocks, and a GPU wants the largest batches)."""
     if device.type != "cpu" or not th.compiler.is_compiling():
         return None
+    return cpu_block_rows(ensemble)
+
+
+def cpu_block_rows(ensemble: GaussianEnsemble) -> int:
+    """Rows per member of a block of a compiled CPU step (:data:`CPU_BLOCK_FLOATS`)."""
     return max(1, CPU_BLOCK_FLOATS // (ensemble.n_members * ensemble.widest_layer))
 
 

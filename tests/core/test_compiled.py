@@ -18,6 +18,7 @@ from aif_core import (
     score_sequences,
 )
 from aif_core.priors import amortised_prior
+from aif_core.rollout import cpu_block_rows
 
 
 @pytest.fixture(scope="module")
@@ -54,6 +55,19 @@ def test_compiled_scores_match_the_eager_scores(models, propagation, seeded):
         assert compiled.dtype == eager.dtype
         th.testing.assert_close(compiled, eager, rtol=1e-5, atol=1e-5)
     assert scores[0].epistemic.abs().max() > 0  # the probe ran: a comparison of zeros would prove nothing
+
+
+def test_the_cpp_wrapper_compiles_where_a_step_is_one_cpu_block(models, monkeypatch):
+    ensemble, reward = models
+    rollout = CompiledRollout()
+    seen = []
+    monkeypatch.setattr(rollout, "_rollout", lambda *args, cpp_wrapper: seen.append(cpp_wrapper))
+    block = cpu_block_rows(ensemble)  # rows per member of one block
+    n = ensemble.n_members  # one particle per member: a candidate's rows per member are 1
+    for n_cand, device in ((block, "cpu"), (block + 1, "cpu"), (block, "meta")):
+        states, actions = th.zeros(1, 3, device=device), th.zeros(1, n_cand, 2, 2, device=device)
+        rollout(ensemble, reward, Objective("reward"), states, actions, n, None, False, 1.0, None)
+    assert seen == [True, False, False]
 
 
 def _rollout_args(models, states: th.Tensor) -> tuple:
