@@ -106,9 +106,9 @@ class CompiledRollout:
     ) -> SequenceScores:
         # Inductor's C++ wrapper calls the kernels from C++ instead of Python, saving a few microseconds a
         # kernel: at the cpu profile's sizes (one block a step; fresh processes, alternating) AIF's plan
-        # was 5-9% and CEM-MPC's 14% faster, CHI's unchanged. Its compile time grows with the kernels of
-        # the unrolled graph, which row blocks multiply: at the thesis' sizes (27 blocks a step) it
-        # compiled for over 20 minutes, so it is used only where a step is one block.
+        # was 3-9% and CEM-MPC's 14% faster, CHI's unchanged. Its compile time grows with the kernels of
+        # the unrolled graph, which row blocks multiply: at the thesis' sizes (27 blocks a step) it had not
+        # finished compiling after 20 minutes, so it is used only where a step is one block.
         rows_per_member = actions.shape[0] * actions.shape[1] * n_particles // ensemble.n_members
         one_block = rows_per_member <= rollout.cpu_block_rows(ensemble)
         args = (ensemble, reward_fn, objective, states, actions, n_particles, *rest)
