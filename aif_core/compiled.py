@@ -21,12 +21,8 @@ from typing import Any
 
 import torch as th
 
-from aif_core import rollout
-from aif_core.ensemble import GaussianEnsemble
-from aif_core.objectives import Objective
 from aif_core.priors import amortised_prior
-from aif_core.reward import RewardFn
-from aif_core.rollout import SequenceScores, member_fixed_rollout
+from aif_core.rollout import SequenceScores, member_fixed_rollout, one_step_block
 
 
 class _Compiled:
@@ -40,18 +36,19 @@ class _Compiled:
         self.label = label
         self.fallback_reason: str | None = None
         self._compiled = th.compile(fn, backend=backend, mode=mode, dynamic=False)
+        from torch._inductor import config  # loaded by th.compile's first call anyway; only then, here
+
+        # Inductor's own random numbers would differ from eager's: it falls back to aten's while compiling,
+        # so the compiled rollout draws what the eager one draws from the same generator state.
+        self._options = {flag: config.patch(fallback_random=True, cpp_wrapper=flag) for flag in (False, True)}
 
     def __call__(self, *args: Any, cpp_wrapper: bool = False) -> Any:
         """``fn(*args)``, compiled; a first call for its shapes compiles, with inductor's C++ wrapper when
         ``cpp_wrapper`` (see :meth:`CompiledRollout.__call__`)."""
         if self.fallback_reason is not None:
             return self.fn(*args)
-        from torch._inductor import config  # loaded by th.compile's first call anyway; only then, here
-
-        # Inductor's own random numbers would differ from eager's: it falls back to aten's while compiling,
-        # so the compiled rollout draws what the eager one draws from the same generator state.
         try:
-            with config.patch(fallback_random=True, cpp_wrapper=cpp_wrapper):
+            with self._options[cpp_wrapper]:
                 return self._compiled(*args)
         except Exception as exc:  # compiler or input? The eager form on the same inputs decides
             result = self.fn(*args)  # raises if the inputs are at fault
@@ -71,7 +68,7 @@ class CompiledRollout:
 
     The first call of each compiles for its shapes (static: the horizon loop is unrolled); a call with new
     shapes compiles again, the rollout with inductor's C++ wrapper where its steps run on CPU in one row
-    block (:func:`aif_core.rollout.cpu_block_rows`). If a compiled call raises and the eager function on the
+    block (:func:`aif_core.rollout.one_step_block`). If a compiled call raises and the eager function on the
     same inputs does not, the compiler was at fault (no C++ compiler, an unsupported platform or operator):
     that function warns once and stays eager from then on, and :attr:`fallback_reason` says why. An error
     of the inputs themselves is raised by the eager function, as it would be without compilation.
@@ -94,33 +91,25 @@ class CompiledRollout:
         compiled."""
         return self._rollout.fallback_reason or self._prior.fallback_reason
 
-    def __call__(
-        self,
-        ensemble: GaussianEnsemble,
-        reward_fn: RewardFn,
-        objective: Objective,
-        states: th.Tensor,
-        actions: th.Tensor,
-        n_particles: int,
-        *rest: Any,
-    ) -> SequenceScores:
+    def __call__(self, *args: Any) -> SequenceScores:
         # Inductor's C++ wrapper calls the kernels from C++ instead of Python, saving a few microseconds a
         # kernel: at the cpu profile's sizes (one block a step; fresh processes, alternating) AIF's plan
         # was 3-9% and CEM-MPC's 14% faster, CHI's unchanged. Its compile time grows with the kernels of
         # the unrolled graph, which row blocks multiply: at the thesis' sizes (27 blocks a step) it had not
         # finished compiling after 20 minutes, so it is used only where a step is one block.
-        rows_per_member = actions.shape[0] * actions.shape[1] * n_particles // ensemble.n_members
-        one_block = rows_per_member <= rollout.cpu_block_rows(ensemble)
-        args = (ensemble, reward_fn, objective, states, actions, n_particles, *rest)
-        return self._rollout(*args, cpp_wrapper=states.device.type == "cpu" and one_block)
+        ensemble, _, _, states, actions, n_particles = args[:6]  # member_fixed_rollout's arguments
+        cpp_wrapper = states.device.type == "cpu" and one_step_block(ensemble, actions, n_particles)
+        return self._rollout(*args, cpp_wrapper=cpp_wrapper)
 
     def amortised_prior(self, *args: Any) -> tuple[th.Tensor, th.Tensor]:
-        """:func:`aif_core.priors.amortised_prior`, compiled; called exactly like it."""
+        """:func:`aif_core.priors.amortised_prior`, compiled; called as it is (its ``rollout=self`` calls
+        this)."""
         return self._prior(*args)
 
     @classmethod
     def for_planning(cls, compile_rollout: bool, propagation: str) -> CompiledRollout | None:
-        """The rollout a planner passes to :func:`aif_core.score_sequences`: a compiled one with
+        """The rollout a planner passes to :func:`aif_core.score_sequences` (and CHI's planners to
+        :func:`aif_core.priors.amortised_prior`): a compiled one with
         ``compile_rollout`` (``ValueError`` for the mixture, whose member draws happen inside each step, so
         only member-fixed particles have one), else None (the eager rollout)."""
         if not compile_rollout:

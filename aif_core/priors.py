@@ -16,10 +16,14 @@ looks like a step to its few nodes).
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import torch as th
 
 from aif_core.ensemble import GaussianEnsemble
+
+if TYPE_CHECKING:  # aif_core.compiled compiles this module's amortised_prior
+    from aif_core.compiled import CompiledRollout
 
 #: ``policy_fn(states) -> (mu, sigma)``: (B, S) states -> (B, A) mean and std of the pre-squash Gaussian.
 PolicyFn = Callable[[th.Tensor], tuple[th.Tensor, th.Tensor]]
@@ -71,6 +75,7 @@ def amortised_prior(
     states: th.Tensor,
     horizon: int,
     n_points: int = 257,
+    rollout: CompiledRollout | None = None,
 ) -> tuple[th.Tensor, th.Tensor]:
     """Roll an amortised policy through the ensemble to get the planner's initial q(a_{t:T}) (eq. 6.25).
 
@@ -85,8 +90,11 @@ def amortised_prior(
     :param states: (B, S) current states s_t.
     :param horizon: planning horizon H.
     :param n_points: quadrature nodes of the moment matching.
+    :param rollout: a :class:`aif_core.CompiledRollout` to compute the same prior compiled, or None (eager).
     :return: mean and standard deviation, each (B, H, A), in the scaled action space [-1, 1].
     """
+    if rollout is not None:
+        return rollout.amortised_prior(ensemble, policy_fn, states, horizon, n_points)
     means, stds = [], []
     s = states
     for _ in range(horizon):

@@ -211,6 +211,12 @@ def cpu_block_rows(ensemble: GaussianEnsemble) -> int:
     return max(1, CPU_BLOCK_FLOATS // (ensemble.n_members * ensemble.widest_layer))
 
 
+def one_step_block(ensemble: GaussianEnsemble, actions: th.Tensor, n_particles: int) -> bool:
+    """Whether a compiled CPU step of the (B, N, H, A) candidates' member-fixed particles is one block."""
+    rows_per_member = actions.shape[0] * actions.shape[1] * (n_particles // ensemble.n_members)
+    return rows_per_member <= cpu_block_rows(ensemble)
+
+
 def row_blocks(n_rows: int, size: int | None) -> list[slice]:
     """Slices of ``n_rows`` rows, each of at most ``size`` rows (None: one slice)."""
     if size is None:

@@ -265,8 +265,9 @@ class EFEPlanner(MPCPlannerBase):
             action = wm.scale_action(out.get(self.prior_action_key)).clamp(-1.0 + 1e-6, 1.0 - 1e-6)
             return action.atanh(), th.zeros_like(action)
 
-        prior = amortised_prior if self.compiled_rollout is None else self.compiled_rollout.amortised_prior
-        mean, std = prior(wm.ensemble, policy_fn, states, self.planning_horizon)
+        mean, std = amortised_prior(
+            wm.ensemble, policy_fn, states, self.planning_horizon, rollout=self.compiled_rollout
+        )
         if deterministic:
             std = th.full_like(std, self.sequence_planner.init_std)
         return mean, std

@@ -289,8 +289,9 @@ class CHIPolicy(ModelScoring, SACPolicy):
     def amortised_prior(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Initial q(a_{t:T}) of the planner, each (B, H, A): the actor rolled through the ensemble (6.25),
         compiled with the rollout (``compile_rollout``)."""
-        prior = amortised_prior if self.compiled_rollout is None else self.compiled_rollout.amortised_prior
-        return prior(self.ensemble, self.policy_moments, states, self.planner.horizon)
+        return amortised_prior(
+            self.ensemble, self.policy_moments, states, self.planner.horizon, rollout=self.compiled_rollout
+        )
 
     def planned_mask(self, init_std: th.Tensor) -> th.Tensor:
         """(B,) which states are planned: all, or with ``std_tol`` those whose mean amortised spread is not

@@ -106,7 +106,7 @@ def test_compiled_prior_is_the_eager_prior(models):
     with th.no_grad():
         eager = amortised_prior(ensemble, _policy_fn, states, 5)
         for _ in range(2):  # compiling, then the cached graph
-            compiled = rollout.amortised_prior(ensemble, _policy_fn, states, 5)
+            compiled = amortised_prior(ensemble, _policy_fn, states, 5, rollout=rollout)
             for c, e in zip(compiled, eager):
                 th.testing.assert_close(c, e, rtol=1e-5, atol=1e-6)
     assert rollout.fallback_reason is None
