@@ -298,15 +298,11 @@ def baseline_times(
         "eager": CheckoutPlans(REPO, algorithm, task, profile),
         "compiled": CheckoutPlans(REPO, algorithm, task, profile, compiled=True),
     }
-    times: dict[str, list[float]] = {name: [] for name in workers}
     try:
-        for _ in range(plans):
-            for name, worker in workers.items():
-                times[name].append(worker())
+        ms = _interleaved_ms(workers, plans)
     finally:
         for worker in workers.values():
             worker.close()
-    ms = _median_ms(times)
     return dict(
         algorithm=algorithm,
         task=task,
@@ -319,8 +315,17 @@ def baseline_times(
     )
 
 
-def _median_ms(times: dict[str, list[float]]) -> dict[str, float]:
-    """Median milliseconds of each variant's plan seconds."""
+def _interleaved_ms(
+    calls: dict[str, Callable[[], float]], plans: int, warm_up: bool = False
+) -> dict[str, float]:
+    """Median milliseconds of each call's returned seconds over ``plans`` rounds, the calls interleaved one
+    by one so that a drifting machine load hits all alike; with ``warm_up`` a first round is not counted."""
+    times: dict[str, list[float]] = {name: [] for name in calls}
+    for repeat in range(plans + warm_up):
+        for name, call in calls.items():
+            seconds = call()
+            if repeat >= warm_up:
+                times[name].append(seconds)
     return {name: 1e3 * float(np.median(t)) for name, t in times.items()}
 
 
@@ -350,23 +355,23 @@ def decision_parts(
     def free_reward(states: th.Tensor, actions: th.Tensor, next_states: th.Tensor) -> th.Tensor:
         return next_states[..., 0]
 
+    def variant(variant_objective: Objective, variant_reward: Any) -> Callable[[], float]:
+        def plan() -> float:
+            policy.objective, policy.reward_fn = variant_objective, variant_reward
+            return plan_seconds(policy, obs)
+
+        return plan
+
     variants = {
-        "full": (objective, reward_fn),
-        "no_probe": (without_probe, reward_fn),
-        "particles": (without_probe, free_reward),
+        "full": variant(objective, reward_fn),
+        "no_probe": variant(without_probe, reward_fn),
+        "particles": variant(without_probe, free_reward),
     }
-    times: dict[str, list[float]] = {name: [] for name in variants}
     try:
-        for repeat in range(plans + 1):  # the first round warms each variant up
-            for name, (variant_objective, variant_reward) in variants.items():
-                policy.objective, policy.reward_fn = variant_objective, variant_reward
-                seconds = plan_seconds(policy, obs)
-                if repeat:
-                    times[name].append(seconds)
+        ms = _interleaved_ms(variants, plans, warm_up=True)
     finally:
         policy.objective, policy.reward_fn = objective, reward_fn
         env.close()
-    ms = _median_ms(times)
     return dict(
         algorithm=algorithm,
         task=task,
