@@ -65,14 +65,23 @@ class EnsembleLinear(CastableWeights, nn.Module):
         nn.init.uniform_(self.weight, -bound, bound)
         nn.init.uniform_(self.bias, -bound, bound)
 
-    def forward(self, x: th.Tensor) -> th.Tensor:
-        """(E', B, in) -> (E', B, out) with the first E' <= E members (views, no copy); ``x`` in the
-        weights' dtype."""
-        n = x.shape[0]
-        weight, bias = self.weights()
+    #: (k, the weights of the first E' members each repeated k times) while
+    #: :meth:`GaussianEnsemble.thread_balanced` holds, else None.
+    split: tuple[int, th.Tensor] | None = None
+
+    def forward(self, x: th.Tensor, columns: int | None = None) -> th.Tensor:
+        """(E', B, in) -> (E', B, out) with the first E' <= E members (views, no copy), or its first
+        ``columns`` outputs alone; ``x`` in the weights' dtype."""
+        (n, rows, width), (weight, bias) = x.shape, self.weights()
+        k, split_weight = self.split or (1, weight)
+        if k > 1 and split_weight.shape[0] == n * k and rows % k == 0:
+            # Each member's rows as k batches of the same matmul (thread_balanced says why): a view of x.
+            y = th.bmm(x.reshape(n * k, rows // k, width), split_weight[..., :columns]).view(n, rows, -1)
+        else:
+            y = th.bmm(x, weight[:n, :, :columns])
         # The bias is added after the matmul, not by baddbmm (which first copies it into the output): in a
         # compiled rollout the add then fuses into the activation's pass.
-        return th.bmm(x, weight[:n]) + bias[:n]
+        return y + bias[:n, :, :columns]
 
 
 class GaussianEnsemble(nn.Module):
@@ -116,6 +125,9 @@ class GaussianEnsemble(nn.Module):
         self.ensemble_size = ensemble_size
         #: Members that predict: the first ``n_members`` (the elites after :meth:`select_elites`).
         self.n_members = ensemble_size if n_elites is None else n_elites
+        #: The CPU threads :meth:`thread_balanced` balances the matmuls for, and the batches per member of
+        #: every matmul it makes (k): 1 and 1 outside that block.
+        self.balanced_threads = self.row_split = 1
         self.init_max_logvar = init_max_logvar
         self.init_min_logvar = init_min_logvar
         sizes = [state_dim + action_dim, *hidden_sizes]
@@ -198,9 +210,7 @@ class GaussianEnsemble(nn.Module):
     def head_mean(self, features: th.Tensor) -> th.Tensor:
         """The mean half of :meth:`moments` alone, (E', B, S): the head's mean columns, without the
         log-variance and its clamps (member-mean particles never use them)."""
-        n, (weight, bias) = features.shape[0], self.head.weights()
-        mean = th.bmm(features, weight[:n, :, : self.state_dim]) + bias[:n, :, : self.state_dim]
-        return mean.to(self.max_logvar.dtype)
+        return self.head(features, columns=self.state_dim).to(self.max_logvar.dtype)
 
     @contextmanager
     def matmul_precision(self, dtype: th.dtype) -> Iterator[None]:
@@ -208,6 +218,36 @@ class GaussianEnsemble(nn.Module):
         returned moments keep the parameters' dtype. For planning only (:mod:`aif_core.precision`)."""
         with cast_layers([*self.hidden, self.head], dtype):
             yield
+
+    @contextmanager
+    def thread_balanced(self, device: th.device) -> Iterator[None]:
+        """For the block, every layer multiplies each predicting member's rows as k equal batches, with
+        k = T / gcd(E', T) for T torch threads on a CPU ``device`` (k = 1, no change, on one thread or
+        another device), so that every batched matmul has a multiple of T batches.
+
+        MKL's batched matmul deals whole batches to the threads: 5 members on 2 threads run as 3 + 2, and a
+        (5, 262, 400) x (5, 400, 400) product reached 251 GFLOP/s against 289-306 for 2 or 4 batches (one
+        process, this machine's 2 threads). The weights are repeated once for the block (E' k copies, still
+        differentiable) and a member's rows are a view; a batch of rows that k does not divide runs as
+        before. :attr:`balanced_threads` is T and :attr:`row_split` k inside the block (read there, not
+        from torch, by a compiled rollout: ``th.get_num_threads`` would break its graph). For planning
+        (:func:`score_sequences` holds it, inside any :meth:`matmul_precision`); values are unchanged up to
+        float rounding.
+        """
+        n_threads = th.get_num_threads() if th.device(device).type == "cpu" else 1
+        split = n_threads // math.gcd(self.n_members, n_threads)
+        layers = [*self.hidden, self.head]
+        saved = self.balanced_threads, self.row_split, [layer.split for layer in layers]
+        try:
+            self.balanced_threads, self.row_split = n_threads, split
+            if split > 1:
+                for layer in layers:
+                    layer.split = (split, layer.weights()[0][: self.n_members].repeat_interleave(split, 0))
+            yield
+        finally:
+            self.balanced_threads, self.row_split = saved[:2]
+            for layer, pair in zip(layers, saved[2], strict=True):
+                layer.split = pair
 
     @th.no_grad()
     def select_elites(self, errors: th.Tensor) -> None:

@@ -148,7 +148,7 @@ def score_sequences(
             f"states must have shape ({n_batch}, {ensemble.state_dim}), got {tuple(states.shape)}"
         )
     check_propagation(propagation, n_particles, ensemble.n_members)
-    with matmul_precision(matmul_dtype, ensemble, reward_fn):
+    with matmul_precision(matmul_dtype, ensemble, reward_fn), ensemble.thread_balanced(states.device):
         if propagation == "mixture":
             return _score_mixture(
                 ensemble, reward_fn, objective, states, actions, n_particles, generator, discount,
@@ -190,25 +190,31 @@ def _score_mixture(
 
 
 #: A compiled rollout on CPU runs each step's rows in blocks whose widest activation holds at most this many
-#: floats (1 MiB), so that each matmul's output is still in cache when the fused pass after it (bias,
-#: activation) and the next matmul read it. Half-Cheetah-sized plan, 1 thread: 12.9 -> 9.5 s (blocks of 131
-#: rows); the eager rollout gained 2% with 1 thread and lost 5% with 2, so it keeps one block. The cpu
-#: profile's sizes fit in one block anyway.
+#: floats (1 MiB) per torch thread, so that each matmul's output is still in cache when the fused pass after
+#: it (bias, activation) and the next matmul read it; the threads share a block's batches (see
+#: :meth:`aif_core.GaussianEnsemble.thread_balanced`). Half-Cheetah-sized plan, 1 thread: 12.9 -> 9.5 s
+#: (blocks of 131 rows); 2 threads, horizon 5, interleaved in one process: 116.7 ms a plan with blocks of
+#: 2^19 floats in all against 121.9 (2^18) and 127.8 ms (2^20). The eager rollout gained 2% with 1 thread
+#: and lost 5% with 2, so it keeps one block. The cpu profile's sizes fit in one block anyway.
 CPU_BLOCK_FLOATS = 2**18
 
 
 def step_block_rows(ensemble: GaussianEnsemble, device: th.device) -> int | None:
-    """Rows per block of a member-fixed step: while ``torch.compile`` traces on CPU, as many as keep the
-    widest activation of all predicting members within :data:`CPU_BLOCK_FLOATS`; else None, one block
-    (eager operators make one pass per operator whatever the blocks, and a GPU wants the largest batches)."""
+    """Rows per block of a member-fixed step: while ``torch.compile`` traces on CPU, those of
+    :func:`cpu_block_rows`; else None, one block (eager operators make one pass per operator whatever the
+    blocks, and a GPU wants the largest batches)."""
     if device.type != "cpu" or not th.compiler.is_compiling():
         return None
     return cpu_block_rows(ensemble)
 
 
 def cpu_block_rows(ensemble: GaussianEnsemble) -> int:
-    """Rows per member of a block of a compiled CPU step (:data:`CPU_BLOCK_FLOATS`)."""
-    return max(1, CPU_BLOCK_FLOATS // (ensemble.n_members * ensemble.widest_layer))
+    """Rows per member of a block of a compiled CPU step: as many as keep each thread's share of the widest
+    activation of all predicting members within :data:`CPU_BLOCK_FLOATS` (the threads of
+    :meth:`~aif_core.GaussianEnsemble.thread_balanced`, 1 outside it), a multiple of the ensemble's
+    :attr:`~aif_core.GaussianEnsemble.row_split`, so that every block's matmuls split too."""
+    split, floats = ensemble.row_split, CPU_BLOCK_FLOATS * ensemble.balanced_threads
+    return max(split, floats // (ensemble.n_members * ensemble.widest_layer) // split * split)
 
 
 def one_step_block(ensemble: GaussianEnsemble, actions: th.Tensor, n_particles: int) -> bool:

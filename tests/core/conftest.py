@@ -17,3 +17,19 @@ def _linear_data(n: int = 600, seed: int = 0) -> tuple[th.Tensor, th.Tensor, th.
 def linear_data():
     """The factory :func:`_linear_data`, called as ``linear_data(n, seed)``."""
     return _linear_data
+
+
+@pytest.fixture
+def threads():
+    """``threads(n)`` sets torch's intra-op threads for the test; the previous count comes back after."""
+    before = th.get_num_threads()
+    yield th.set_num_threads
+    th.set_num_threads(before)
+
+
+@pytest.fixture
+def fresh_compiles():
+    """Dynamo's caches emptied first: compiled code is cached per Python function, across
+    ``CompiledRollout`` objects, so a test that watches a rollout being traced must not find an earlier
+    test's graph of the same shapes."""
+    th._dynamo.reset()

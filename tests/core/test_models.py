@@ -271,16 +271,31 @@ def test_row_blocks_partition_the_rows():
     assert row_blocks(700, None) == [slice(0, 700)]
 
 
-def test_steps_are_blocked_only_while_compiling_on_cpu(monkeypatch):
+def test_steps_are_blocked_only_while_compiling_on_cpu(monkeypatch, threads):
     ensemble = GaussianEnsemble(17, 6, ensemble_size=5, hidden_sizes=(400, 400))
+    threads(1)
     assert step_block_rows(ensemble, th.device("cpu")) is None  # eager: one block
     monkeypatch.setattr(th.compiler, "is_compiling", lambda: True)
-    assert step_block_rows(ensemble, th.device("cpu")) == CPU_BLOCK_FLOATS // (5 * 400)
+    assert CPU_BLOCK_FLOATS == 2**18
+    assert step_block_rows(ensemble, th.device("cpu")) == 131  # 2^18 / (5 x 400)
     assert step_block_rows(ensemble, th.device("meta")) is None  # not a CPU: one batch
+    # Each thread's share of a block within the floats: 2 threads, twice the rows; 3 threads, whose split
+    # (k = 3) rounds them down to a multiple of 3.
+    for n_threads, rows in ((2, 262), (3, 393), (4, 524)):
+        threads(n_threads)
+        with ensemble.thread_balanced(th.device("cpu")):
+            assert step_block_rows(ensemble, th.device("cpu")) == rows
+    # 4 members (elites) on 3 threads: k = 3 as well; 2^18 x 3 / (4 x 400) = 491.52 rows.
+    ensemble = GaussianEnsemble(17, 6, ensemble_size=5, hidden_sizes=(400, 400), n_elites=4)
+    threads(3)
+    with ensemble.thread_balanced(th.device("cpu")):
+        assert ensemble.row_split == 3 and step_block_rows(ensemble, th.device("cpu")) == 489
 
 
+@pytest.mark.usefixtures("fresh_compiles")
 @pytest.mark.parametrize("propagation", ["mean", "ts"])
-def test_compiled_scores_in_row_blocks_equal_the_eager_scores(monkeypatch, propagation):
+def test_compiled_scores_in_row_blocks_equal_the_eager_scores(monkeypatch, threads, propagation):
+    threads(1)  # the blocks' rows follow the threads (tests/core/test_thread_balanced.py)
     th.manual_seed(0)
     ensemble = GaussianEnsemble(3, 2, ensemble_size=4, hidden_sizes=(16, 16))
     reward = RewardModel(3, 2, hidden_sizes=(16,), next_state=True)

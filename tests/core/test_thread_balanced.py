@@ -1,0 +1,145 @@
+"""Members' rows split into batches of a multiple of the thread count (issue 12,
+:meth:`aif_core.GaussianEnsemble.thread_balanced`): the same values and gradients, the split where it
+applies, and the rollout's blocks split too."""
+
+from __future__ import annotations
+
+import pytest
+import torch as th
+
+from aif_core import CompiledRollout, GaussianEnsemble, Objective, RewardModel, score_sequences
+from aif_core import rollout as rollout_module
+from aif_core.rollout import cpu_block_rows
+
+
+def _ensemble(n_members: int = 5) -> GaussianEnsemble:
+    th.manual_seed(0)
+    ensemble = GaussianEnsemble(3, 2, ensemble_size=n_members + 1, hidden_sizes=(16, 16), n_elites=n_members)
+    ensemble.fit_normalizers(th.randn(50, 3) * 3 + 1, th.rand(50, 2), th.randn(50, 3) * 2)
+    return ensemble
+
+
+@pytest.mark.parametrize(
+    ("n_members", "n_threads", "device", "split"),
+    [(5, 1, "cpu", 1), (5, 2, "cpu", 2), (5, 4, "cpu", 4), (4, 2, "cpu", 1), (4, 6, "cpu", 3),
+     (5, 2, "cuda", 1)],
+)  # fmt: skip
+def test_the_split_makes_the_batches_a_multiple_of_the_threads(threads, n_members, n_threads, device, split):
+    ensemble = _ensemble(n_members)
+    threads(n_threads)
+    layers = [*ensemble.hidden, ensemble.head]
+    with ensemble.thread_balanced(th.device(device)):
+        assert ensemble.row_split == split
+        assert ensemble.balanced_threads == (n_threads if device == "cpu" else 1)
+        for layer in layers:
+            if split == 1:
+                assert layer.split is None
+            else:
+                k, weight = layer.split
+                assert k == split and weight.shape == (n_members * split, *layer.weight.shape[1:])
+                # Batch e k + j is member e (the elites only, the last member never predicts).
+                th.testing.assert_close(weight[::split], layer.weight[:n_members], rtol=0, atol=0)
+                th.testing.assert_close(weight[split - 1 :: split], layer.weight[:n_members], rtol=0, atol=0)
+    assert ensemble.row_split == ensemble.balanced_threads == 1
+    assert all(layer.split is None for layer in layers)
+
+
+def test_split_layers_compute_the_same_values_and_gradients(threads):
+    ensemble = _ensemble()
+    threads(2)
+    states, actions = th.randn(6, 3), th.rand(6, 2)
+    member_states = th.randn(5, 8, 3)  # one batch per member, as a member-fixed rollout evaluates them
+    member_actions = th.rand(5, 8, 2)
+    outputs = []
+    for balanced in (False, True):
+        ensemble.zero_grad()
+        if balanced:
+            context = ensemble.thread_balanced(th.device("cpu"))
+            context.__enter__()
+        mean, logvar = ensemble(states, actions)
+        member_mean = ensemble.head_mean(ensemble.features(member_states, member_actions))
+        variance = ensemble.mean_variance(ensemble.features(member_states[:, :7], member_actions[:, :7]))[1]
+        (mean.sum() + logvar.sum() + member_mean.sum() + variance.sum()).backward()
+        if balanced:
+            context.__exit__(None, None, None)
+        grads = [p.grad.clone() for p in (ensemble.hidden[0].weight, ensemble.head.weight)]
+        outputs.append([mean, logvar, member_mean, variance, *grads])
+    for plain, split in zip(*outputs, strict=True):
+        th.testing.assert_close(split, plain, rtol=1e-5, atol=1e-6)
+    assert outputs[0][-1].abs().sum() > 0  # the gradients are not trivially equal zeros
+
+
+def test_a_layer_multiplies_with_its_split_weights_where_the_rows_divide(threads):
+    ensemble = _ensemble()
+    layer = ensemble.hidden[1]
+    x = th.randn(5, 4, 16)
+    # Split weights of zeros show which path ran: the bias alone where the split is used.
+    layer.split = (2, th.zeros(10, 16, 16))
+    try:
+        th.testing.assert_close(layer(x), layer.bias[:5].expand(5, 4, 16))
+        three_rows = x[:, :3]  # 3 rows: k = 2 does not divide them
+        th.testing.assert_close(layer(three_rows), th.bmm(three_rows, layer.weight[:5]) + layer.bias[:5])
+        th.testing.assert_close(layer(x[:4]), th.bmm(x[:4], layer.weight[:4]) + layer.bias[:4])  # 4 members
+    finally:
+        layer.split = None
+
+
+def test_the_split_is_undone_when_the_block_raises(threads):
+    ensemble = _ensemble()
+    threads(2)
+    with pytest.raises(RuntimeError, match="inside"), ensemble.thread_balanced(th.device("cpu")):
+        raise RuntimeError("inside")
+    assert ensemble.row_split == ensemble.balanced_threads == 1 and ensemble.head.split is None
+
+
+@pytest.mark.usefixtures("fresh_compiles")
+@pytest.mark.parametrize("compiled", [False, True])
+def test_scores_on_two_threads_equal_the_one_thread_scores(threads, monkeypatch, compiled):
+    ensemble = _ensemble()
+    reward = RewardModel(3, 2, hidden_sizes=(16,), next_state=True)
+    objective = Objective("feef", preferred_reward=None, ig_variance_floor=0.3)
+    states, actions = th.randn(2, 3), th.rand(2, 10, 4, 2) * 2 - 1
+    # Blocks of 3 rows per member on 1 thread; on 2, twice the floats and a multiple of k = 2: 6 rows, 7
+    # blocks of the 40 particles per member (the last of 4 rows), 4 of the 20 probe rows (the last of 2).
+    monkeypatch.setattr(rollout_module, "CPU_BLOCK_FLOATS", 3 * ensemble.n_members * ensemble.widest_layer)
+    seen = []  # (rows per block, the ensemble's split) of every traced step
+    traced = rollout_module.step_block_rows
+
+    def step_block_rows(ensemble, device):
+        seen.append((traced(ensemble, device), ensemble.row_split))
+        return seen[-1][0]
+
+    monkeypatch.setattr(rollout_module, "step_block_rows", step_block_rows)
+    scores = []
+    for n_threads in (1, 2):
+        threads(n_threads)
+        rollout = CompiledRollout() if compiled else None
+        with th.no_grad():
+            generator = th.Generator().manual_seed(1)
+            scores.append(score_sequences(ensemble, reward, objective, states, actions, 10, generator, "ts",
+                                          rollout=rollout))  # fmt: skip
+        if compiled:
+            assert rollout.fallback_reason is None
+    assert ((3, 1) if compiled else (None, 1)) in seen and ((6, 2) if compiled else (None, 2)) in seen
+    for name in ("score", "extrinsic", "epistemic"):
+        th.testing.assert_close(getattr(scores[1], name), getattr(scores[0], name), rtol=1e-5, atol=1e-5)
+    assert scores[0].epistemic.abs().min() > 0
+
+
+@pytest.mark.usefixtures("fresh_compiles")
+def test_a_compiled_rollout_does_not_recompile_for_each_plans_split_weights(threads):
+    ensemble = _ensemble()
+    reward = RewardModel(3, 2, hidden_sizes=(16,), next_state=True)
+    threads(2)
+    rollout = CompiledRollout()
+    states, actions = th.randn(1, 3), th.rand(1, 6, 3, 2) * 2 - 1
+    from torch._dynamo.utils import counters
+
+    counters.clear()
+    with th.no_grad():
+        for _ in range(3):  # every call repeats the weights afresh (new tensors of the same shapes)
+            score_sequences(ensemble, reward, Objective("feef", preferred_reward=None), states, actions, 10,
+                            None, "mean", rollout=rollout)  # fmt: skip
+    assert rollout.fallback_reason is None
+    assert counters["stats"]["unique_graphs"] == 1
+    assert cpu_block_rows(ensemble) == cpu_block_rows(_ensemble())  # the ensemble's split is undone
