@@ -84,6 +84,23 @@ class EnsembleLinear(CastableWeights, nn.Module):
         return y + bias[:n, :, :columns]
 
 
+#: The largest split of :func:`balanced_split`: the repeated weights take k times the predicting members'
+#: memory (a bound, not a measured optimum: only 2 threads, k = 2, were timed).
+MAX_SPLIT = 8
+
+
+def balanced_split(n_members: int, n_threads: int) -> int:
+    """The k <= :data:`MAX_SPLIT` whose ``n_members * k`` batches the threads share most evenly (batches
+    over T times the batches of the busiest thread), the smallest of equals: T / gcd(E, T) where that is
+    at most the cap (5 members: 2 on 2 threads, 4 on 4, 8 on 8; 3 on 16, 15 batches for 16 threads)."""
+
+    def balance(k: int) -> float:
+        batches = n_members * k
+        return batches / (n_threads * -(-batches // n_threads))
+
+    return max(range(1, MAX_SPLIT + 1), key=lambda k: (balance(k), -k))
+
+
 class GaussianEnsemble(nn.Module):
     """Ensemble of Gaussian MLPs over the state delta, with normalised inputs and targets.
 
@@ -221,9 +238,9 @@ class GaussianEnsemble(nn.Module):
 
     @contextmanager
     def thread_balanced(self, device: th.device) -> Iterator[None]:
-        """For the block, every layer multiplies each predicting member's rows as k equal batches, with
-        k = T / gcd(E', T) for T torch threads on a CPU ``device`` (k = 1, no change, on one thread or
-        another device), so that every batched matmul has a multiple of T batches.
+        """For the block, every layer multiplies each predicting member's rows as k equal batches
+        (:func:`balanced_split` of E' members on T torch threads of a CPU ``device``; k = 1, no change, on
+        one thread or another device), so that the threads share the batches of every matmul evenly.
 
         MKL's batched matmul deals whole batches to the threads: 5 members on 2 threads run as 3 + 2, and a
         (5, 262, 400) x (5, 400, 400) product reached 251 GFLOP/s against 289-306 for 2 or 4 batches (one
@@ -235,7 +252,7 @@ class GaussianEnsemble(nn.Module):
         float rounding.
         """
         n_threads = th.get_num_threads() if th.device(device).type == "cpu" else 1
-        split = n_threads // math.gcd(self.n_members, n_threads)
+        split = balanced_split(self.n_members, n_threads)
         layers = [*self.hidden, self.head]
         saved = self.balanced_threads, self.row_split, [layer.split for layer in layers]
         try:

@@ -4,11 +4,14 @@ applies, and the rollout's blocks split too."""
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch as th
 
 from aif_core import CompiledRollout, GaussianEnsemble, Objective, RewardModel, score_sequences
 from aif_core import rollout as rollout_module
+from aif_core.ensemble import MAX_SPLIT, balanced_split
 from aif_core.rollout import cpu_block_rows
 
 
@@ -22,7 +25,7 @@ def _ensemble(n_members: int = 5) -> GaussianEnsemble:
 @pytest.mark.parametrize(
     ("n_members", "n_threads", "device", "split"),
     [(5, 1, "cpu", 1), (5, 2, "cpu", 2), (5, 4, "cpu", 4), (4, 2, "cpu", 1), (4, 6, "cpu", 3),
-     (5, 2, "cuda", 1)],
+     (5, 16, "cpu", 3), (5, 64, "cpu", 8), (5, 2, "cuda", 1)],
 )  # fmt: skip
 def test_the_split_makes_the_batches_a_multiple_of_the_threads(threads, n_members, n_threads, device, split):
     ensemble = _ensemble(n_members)
@@ -42,6 +45,20 @@ def test_the_split_makes_the_batches_a_multiple_of_the_threads(threads, n_member
                 th.testing.assert_close(weight[split - 1 :: split], layer.weight[:n_members], rtol=0, atol=0)
     assert ensemble.row_split == ensemble.balanced_threads == 1
     assert all(layer.split is None for layer in layers)
+
+
+def test_the_split_is_the_most_even_one_within_the_cap():
+    for n_members in range(1, 10):
+        for n_threads in range(1, 70):
+            k = balanced_split(n_members, n_threads)
+            # The busiest thread's batches, times the threads, over all batches: 1 when the threads share
+            # them evenly; no k within the cap does better, and no smaller k does as well.
+            waste = [
+                n_threads * -(-n_members * j // n_threads) / (n_members * j) for j in range(1, MAX_SPLIT + 1)
+            ]
+            assert waste[k - 1] == min(waste) and min(waste) not in waste[: k - 1]
+            if n_threads // math.gcd(n_members, n_threads) <= MAX_SPLIT:  # a perfect split within the cap
+                assert k == n_threads // math.gcd(n_members, n_threads) and waste[k - 1] == 1
 
 
 def test_split_layers_compute_the_same_values_and_gradients(threads):
