@@ -57,6 +57,11 @@ class EnsembleLinear(CastableWeights, nn.Module):
         super().__init__()
         self.weight = nn.Parameter(th.empty(ensemble_size, in_features, out_features))
         self.bias = nn.Parameter(th.empty(ensemble_size, 1, out_features))
+        #: (k, the weights of the first E' members each repeated k times) while
+        #: :meth:`GaussianEnsemble.thread_balanced` holds, else None. Set here, not as a class default: a
+        #: compiled rollout guards on the instance's attributes, and the block's restore would otherwise
+        #: add one after the first call (a recompilation at the second).
+        self.split: tuple[int, th.Tensor] | None = None
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -64,10 +69,6 @@ class EnsembleLinear(CastableWeights, nn.Module):
         bound = 1.0 / math.sqrt(self.weight.shape[1])
         nn.init.uniform_(self.weight, -bound, bound)
         nn.init.uniform_(self.bias, -bound, bound)
-
-    #: (k, the weights of the first E' members each repeated k times) while
-    #: :meth:`GaussianEnsemble.thread_balanced` holds, else None.
-    split: tuple[int, th.Tensor] | None = None
 
     def forward(self, x: th.Tensor, columns: int | None = None) -> th.Tensor:
         """(E', B, in) -> (E', B, out) with the first E' <= E members (views, no copy), or its first

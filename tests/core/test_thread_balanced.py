@@ -144,10 +144,11 @@ def test_scores_on_two_threads_equal_the_one_thread_scores(threads, monkeypatch,
 
 
 @pytest.mark.usefixtures("fresh_compiles")
-def test_a_compiled_rollout_does_not_recompile_for_each_plans_split_weights(threads):
+@pytest.mark.parametrize("n_threads", [1, 2])  # 1: no split, and the block's restore must not change that
+def test_a_compiled_rollout_does_not_recompile_for_each_plans_split_weights(threads, n_threads):
     ensemble = _ensemble()
     reward = RewardModel(3, 2, hidden_sizes=(16,), next_state=True)
-    threads(2)
+    threads(n_threads)
     rollout = CompiledRollout()
     states, actions = th.randn(1, 3), th.rand(1, 6, 3, 2) * 2 - 1
     from torch._dynamo.utils import counters
