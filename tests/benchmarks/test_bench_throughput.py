@@ -57,12 +57,9 @@ def test_member_fixed_flop_count_hand_computed() -> None:
 
 
 @pytest.fixture
-def one_thread():
+def one_thread(threads):
     """One torch thread, as the benchmark jobs and the harness's decision timings run."""
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
+    threads(1)
 
 
 def test_decision_times_compare_eager_and_compiled_plans_of_a_benchmark_agent(one_thread) -> None:

@@ -20,14 +20,6 @@ def linear_data():
 
 
 @pytest.fixture
-def threads():
-    """``threads(n)`` sets torch's intra-op threads for the test; the previous count comes back after."""
-    before = th.get_num_threads()
-    yield th.set_num_threads
-    th.set_num_threads(before)
-
-
-@pytest.fixture
 def fresh_compiles():
     """Dynamo's caches emptied first: compiled code is cached per Python function, across
     ``CompiledRollout`` objects, so a test that watches a rollout being traced must not find an earlier

@@ -7,13 +7,10 @@ import torch as th
 
 
 @pytest.fixture(autouse=True)
-def _one_thread_seeded():
-    # Tiny models on a shared machine: more threads only add contention. Restored after each test.
-    n_threads = th.get_num_threads()
-    th.set_num_threads(1)
+def _one_thread_seeded(threads):
+    # Tiny models on a shared machine: more threads only add contention (the count is restored after).
+    threads(1)
     th.manual_seed(0)
-    yield
-    th.set_num_threads(n_threads)
 
 
 @pytest.fixture
