@@ -4,6 +4,7 @@ applies, and the rollout's blocks split too."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import pytest
@@ -70,15 +71,12 @@ def test_split_layers_compute_the_same_values_and_gradients(threads):
     outputs = []
     for balanced in (False, True):
         ensemble.zero_grad()
-        if balanced:
-            context = ensemble.thread_balanced(th.device("cpu"))
-            context.__enter__()
-        mean, logvar = ensemble(states, actions)
-        member_mean = ensemble.head_mean(ensemble.features(member_states, member_actions))
-        variance = ensemble.mean_variance(ensemble.features(member_states[:, :7], member_actions[:, :7]))[1]
-        (mean.sum() + logvar.sum() + member_mean.sum() + variance.sum()).backward()
-        if balanced:
-            context.__exit__(None, None, None)
+        with ensemble.thread_balanced(th.device("cpu")) if balanced else contextlib.nullcontext():
+            mean, logvar = ensemble(states, actions)
+            member_mean = ensemble.head_mean(ensemble.features(member_states, member_actions))
+            features = ensemble.features(member_states[:, :7], member_actions[:, :7])  # 7 rows: not split
+            variance = ensemble.mean_variance(features)[1]
+            (mean.sum() + logvar.sum() + member_mean.sum() + variance.sum()).backward()
         grads = [p.grad.clone() for p in (ensemble.hidden[0].weight, ensemble.head.weight)]
         outputs.append([mean, logvar, member_mean, variance, *grads])
     for plain, split in zip(*outputs, strict=True):
