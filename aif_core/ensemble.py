@@ -57,11 +57,11 @@ class EnsembleLinear(CastableWeights, nn.Module):
         super().__init__()
         self.weight = nn.Parameter(th.empty(ensemble_size, in_features, out_features))
         self.bias = nn.Parameter(th.empty(ensemble_size, 1, out_features))
-        #: (k, the weights of the first E' members each repeated k times) while
+        #: The weights and biases of the first E' members, each repeated k times, while
         #: :meth:`GaussianEnsemble.thread_balanced` holds, else None. Set here, not as a class default: a
         #: compiled rollout guards on the instance's attributes, and the block's restore would otherwise
         #: add one after the first call (a recompilation at the second).
-        self.split: tuple[int, th.Tensor] | None = None
+        self.split: tuple[th.Tensor, th.Tensor] | None = None
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -70,19 +70,16 @@ class EnsembleLinear(CastableWeights, nn.Module):
         nn.init.uniform_(self.weight, -bound, bound)
         nn.init.uniform_(self.bias, -bound, bound)
 
-    def forward(self, x: th.Tensor, columns: int | None = None) -> th.Tensor:
+    def forward(self, x: th.Tensor, columns: int | None = None, split: bool = False) -> th.Tensor:
         """(E', B, in) -> (E', B, out) with the first E' <= E members (views, no copy), or its first
-        ``columns`` outputs alone; ``x`` in the weights' dtype."""
-        (n, rows, width), (weight, bias) = x.shape, self.weights()
-        k, split_weight = self.split or (1, weight)
-        if k > 1 and split_weight.shape[0] == n * k and rows % k == 0:
-            # Each member's rows as k batches of the same matmul (thread_balanced says why): a view of x.
-            y = th.bmm(x.reshape(n * k, rows // k, width), split_weight[..., :columns]).view(n, rows, -1)
-        else:
-            y = th.bmm(x, weight[:n, :, :columns])
+        ``columns`` outputs alone; ``x`` in the weights' dtype. With ``split``, ``x`` is (E' k, B / k, in):
+        each of the :attr:`split` members' rows as k batches (:meth:`GaussianEnsemble.thread_balanced`),
+        and so is the output."""
+        weight, bias = self.split if split else self.weights()
+        n = x.shape[0]
         # The bias is added after the matmul, not by baddbmm (which first copies it into the output): in a
         # compiled rollout the add then fuses into the activation's pass.
-        return y + bias[:n, :, :columns]
+        return th.bmm(x, weight[:n, :, :columns]) + bias[:n, :, :columns]
 
 
 #: The largest split of :func:`balanced_split`: the repeated weights take k times the predicting members'
@@ -199,9 +196,26 @@ class GaussianEnsemble(nn.Module):
         x = self.input_normalizer(th.cat([states, actions], -1)).to(self.head.weights()[0].dtype)
         if x.dim() == 2:
             x = x.expand(self.n_members, *x.shape)
+        shape = x.shape[:2]
+        # Split rows stay split through every layer and activation: a compiled step's fused bias and
+        # activation pass then shares the E' k batches among the threads too, not the E' members.
+        x, split = self._row_batches(x)
         for layer in self.hidden:
-            x = self.activation(layer(x))
-        return x
+            x = self.activation(layer(x, split=split))
+        return x.view(*shape, -1)
+
+    def _row_batches(self, x: th.Tensor) -> tuple[th.Tensor, bool]:
+        """(E', B, F) ``x`` as the (E' k, B / k, F) batches of :meth:`thread_balanced` and True, where they
+        apply (every predicting member, k divides B); else ``x`` and False."""
+        (n, rows), k = x.shape[:2], self.row_split
+        if k == 1 or n != self.n_members or rows % k:
+            return x, False
+        return x.reshape(n * k, rows // k, x.shape[-1]), True
+
+    def _head_output(self, features: th.Tensor, columns: int | None = None) -> th.Tensor:
+        """The head on (E', B, H) ``features``, (E', B, out) (its first ``columns`` outputs alone)."""
+        x, split = self._row_batches(features)
+        return self.head(x, columns, split).view(*features.shape[:2], -1)
 
     def moments(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Mean and soft-clamped log-variance (each (E', B, S), the parameters' dtype) of the head on
@@ -221,14 +235,14 @@ class GaussianEnsemble(nn.Module):
 
     def _head(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
         """The head's mean and raw log-variance on ``features``, and its members' log-variance bounds."""
-        mean, logvar = self.head(features).to(self.max_logvar.dtype).chunk(2, dim=-1)
+        mean, logvar = self._head_output(features).to(self.max_logvar.dtype).chunk(2, dim=-1)
         n = features.shape[0]
         return mean, logvar, self.max_logvar[:n], self.min_logvar[:n]
 
     def head_mean(self, features: th.Tensor) -> th.Tensor:
         """The mean half of :meth:`moments` alone, (E', B, S): the head's mean columns, without the
         log-variance and its clamps (member-mean particles never use them)."""
-        return self.head(features, columns=self.state_dim).to(self.max_logvar.dtype)
+        return self._head_output(features, self.state_dim).to(self.max_logvar.dtype)
 
     @contextmanager
     def matmul_precision(self, dtype: th.dtype) -> Iterator[None]:
@@ -245,12 +259,13 @@ class GaussianEnsemble(nn.Module):
 
         MKL's batched matmul deals whole batches to the threads: 5 members on 2 threads run as 3 + 2, and a
         (5, 262, 400) x (5, 400, 400) product reached 251 GFLOP/s against 289-306 for 2 or 4 batches (one
-        process, this machine's 2 threads). The weights are repeated once for the block (E' k copies, still
-        differentiable) and a member's rows are a view; a batch of rows that k does not divide runs as
-        before. :attr:`balanced_threads` is T and :attr:`row_split` k inside the block (read there, not
-        from torch, by a compiled rollout: ``th.get_num_threads`` would break its graph). For planning
-        (:func:`score_sequences` holds it, inside any :meth:`matmul_precision`); values are unchanged up to
-        float rounding.
+        process, this machine's 2 threads); inductor's fused passes after them deal the outer dimension in
+        the same way. The weights and biases are repeated once for the block (E' k copies, still
+        differentiable), a member's rows are a view and stay split through the network (its hidden
+        activations too); a batch of rows that k does not divide runs as before. :attr:`balanced_threads`
+        is T and :attr:`row_split` k inside the block (read there, not from torch, by a compiled rollout:
+        ``th.get_num_threads`` would break its graph). For planning (:func:`score_sequences` holds it,
+        inside any :meth:`matmul_precision`); values are unchanged up to float rounding.
         """
         n_threads = th.get_num_threads() if th.device(device).type == "cpu" else 1
         split = balanced_split(self.n_members, n_threads)
@@ -260,7 +275,8 @@ class GaussianEnsemble(nn.Module):
             self.balanced_threads, self.row_split = n_threads, split
             if split > 1:
                 for layer in layers:
-                    layer.split = (split, layer.weights()[0][: self.n_members].repeat_interleave(split, 0))
+                    weight, bias = (p[: self.n_members].repeat_interleave(split, 0) for p in layer.weights())
+                    layer.split = weight, bias
             yield
         finally:
             self.balanced_threads, self.row_split = saved[:2]

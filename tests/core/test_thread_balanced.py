@@ -39,11 +39,11 @@ def test_the_split_makes_the_batches_a_multiple_of_the_threads(threads, n_member
             if split == 1:
                 assert layer.split is None
             else:
-                k, weight = layer.split
-                assert k == split and weight.shape == (n_members * split, *layer.weight.shape[1:])
-                # Batch e k + j is member e (the elites only, the last member never predicts).
-                th.testing.assert_close(weight[::split], layer.weight[:n_members], rtol=0, atol=0)
-                th.testing.assert_close(weight[split - 1 :: split], layer.weight[:n_members], rtol=0, atol=0)
+                for repeated, param in zip(layer.split, (layer.weight, layer.bias), strict=True):
+                    assert repeated.shape == (n_members * split, *param.shape[1:])
+                    # Batch e k + j is member e (the elites only, the last member never predicts).
+                    th.testing.assert_close(repeated[::split], param[:n_members], rtol=0, atol=0)
+                    th.testing.assert_close(repeated[split - 1 :: split], param[:n_members], rtol=0, atol=0)
     assert ensemble.row_split == ensemble.balanced_threads == 1
     assert all(layer.split is None for layer in layers)
 
@@ -84,19 +84,35 @@ def test_split_layers_compute_the_same_values_and_gradients(threads):
     assert outputs[0][-1].abs().sum() > 0  # the gradients are not trivially equal zeros
 
 
-def test_a_layer_multiplies_with_its_split_weights_where_the_rows_divide(threads):
+def test_the_ensemble_multiplies_with_split_weights_where_the_rows_divide(threads):
     ensemble = _ensemble()
-    layer = ensemble.hidden[1]
-    x = th.randn(5, 4, 16)
-    # Split weights of zeros show which path ran: the bias alone where the split is used.
-    layer.split = (2, th.zeros(10, 16, 16))
-    try:
-        th.testing.assert_close(layer(x), layer.bias[:5].expand(5, 4, 16))
-        three_rows = x[:, :3]  # 3 rows: k = 2 does not divide them
-        th.testing.assert_close(layer(three_rows), th.bmm(three_rows, layer.weight[:5]) + layer.bias[:5])
-        th.testing.assert_close(layer(x[:4]), th.bmm(x[:4], layer.weight[:4]) + layer.bias[:4])  # 4 members
-    finally:
-        layer.split = None
+    threads(2)
+    x, a = th.randn(5, 4, 3), th.rand(5, 4, 2)
+    with th.no_grad(), ensemble.thread_balanced(th.device("cpu")):
+        plain = [ensemble.features(x[:, :3], a[:, :3]), ensemble.features(x[:4], a[:4])]
+        last = ensemble.hidden[-1]
+        # Split weights of zeros show which path ran: the last layer's bias alone where the split is used.
+        last.split = (th.zeros_like(last.split[0]), last.split[1])
+        th.testing.assert_close(ensemble.features(x, a), ensemble.activation(last.bias[:5]).expand(5, 4, 16))
+        # 3 rows (k = 2 does not divide them) and 4 members (not every predicting one) run unsplit.
+        th.testing.assert_close(ensemble.features(x[:, :3], a[:, :3]), plain[0], rtol=0, atol=0)
+        th.testing.assert_close(ensemble.features(x[:4], a[:4]), plain[1], rtol=0, atol=0)
+
+
+def test_the_hidden_activations_run_on_the_split_batches(threads):
+    ensemble = _ensemble()
+    threads(2)
+    shapes = []
+    ensemble.activation.register_forward_hook(lambda module, inputs, output: shapes.append(output.shape))
+    with th.no_grad(), ensemble.thread_balanced(th.device("cpu")):
+        features = ensemble.features(th.randn(5, 8, 3), th.rand(5, 8, 2))
+        assert shapes == [(10, 4, 16)] * 2 and features.shape == (5, 8, 16)  # the members' layout again
+        shapes.clear()
+        ensemble.features(th.randn(6, 3), th.rand(6, 2))  # shared inputs: every member on the same 6 rows
+        assert shapes == [(10, 3, 16)] * 2
+        shapes.clear()
+        ensemble.features(th.randn(5, 7, 3), th.rand(5, 7, 2))
+        assert shapes == [(5, 7, 16)] * 2
 
 
 def test_the_split_is_undone_when_the_block_raises(threads):
