@@ -50,7 +50,13 @@ class CastableLinear(CastableWeights, nn.Linear):
     set; its input must then have that dtype."""
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        return F.linear(x, *self.weights())
+        weight, bias = self.weights()
+        if th.compiler.is_compiling():
+            # Compiled, the bias add fuses into the activation's pass after it, where addmm would first copy
+            # the bias into every row of its output (CEM-MPC's compiled plan, 1 thread, interleaved in one
+            # process: 27.0 against 27.8 ms); eager, addmm is the faster (59.2 against 60.9 ms).
+            return F.linear(x, weight) + bias
+        return F.linear(x, weight, bias)
 
 
 @contextmanager
