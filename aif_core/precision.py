@@ -37,8 +37,12 @@ def check_matmul_dtype(value: object) -> th.dtype | None:
 class CastableWeights:
     """Mixin of a layer with ``weight`` and ``bias``: :func:`cast_layers` gives it a low-precision copy."""
 
-    #: (weight, bias) detached and cast by :func:`cast_layers`, or None outside it.
-    low_precision: tuple[th.Tensor, th.Tensor] | None = None
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)
+        #: (weight, bias) detached and cast by :func:`cast_layers`, or None outside it. Set here, not as a
+        #: class default: a compiled rollout guards on the instance's attributes, and the block's restore
+        #: would otherwise add one (a float32 graph compiled before a bfloat16 plan recompiled after it).
+        self.low_precision: tuple[th.Tensor, th.Tensor] | None = None
 
     def weights(self) -> tuple[th.Tensor, th.Tensor]:
         """The weight and bias the layer multiplies with: the low-precision pair while one is set."""

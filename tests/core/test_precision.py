@@ -9,6 +9,7 @@ import pytest
 import torch as th
 
 from aif_core import (
+    CompiledRollout,
     GaussianEnsemble,
     Objective,
     RewardModel,
@@ -91,3 +92,19 @@ def test_the_context_casts_once_and_leaves_the_models_as_they_were(trained) -> N
     with th.no_grad(), matmul_precision(None, ensemble, reward):  # None changes nothing
         assert ensemble.head.low_precision is None
         assert th.equal(ensemble(states, actions)[0], mean)
+
+
+@pytest.mark.usefixtures("fresh_compiles")
+def test_a_compiled_rollout_keeps_its_float32_graph_after_a_bfloat16_plan(trained) -> None:
+    ensemble, reward = trained
+    rollout = CompiledRollout()
+    states, actions = th.randn(1, 3), th.rand(1, 6, 3, 2) * 2 - 1
+    from torch._dynamo.utils import counters
+
+    counters.clear()
+    with th.no_grad():
+        for dtype in (None, th.bfloat16, None, th.bfloat16):
+            score_sequences(ensemble, reward, Objective("feef", preferred_reward=None), states, actions, 4,
+                            None, "mean", rollout=rollout, matmul_dtype=dtype)  # fmt: skip
+    assert rollout.fallback_reason is None
+    assert counters["stats"]["unique_graphs"] == 2  # one per dtype, each compiled once
