@@ -77,9 +77,13 @@ class EnsembleLinear(CastableWeights, nn.Module):
         and so is the output."""
         weight, bias = self.split if split else self.weights()
         n = x.shape[0]
-        # The bias is added after the matmul, not by baddbmm (which first copies it into the output): in a
-        # compiled rollout the add then fuses into the activation's pass.
-        return th.bmm(x, weight[:n, :, :columns]) + bias[:n, :, :columns]
+        weight, bias = weight[:n, :, :columns], bias[:n, :, :columns]
+        if th.compiler.is_compiling():
+            # Compiled, the bias add fuses into the activation's pass after the matmul, where baddbmm would
+            # first copy the bias into every row of its output; eager, baddbmm's one call is the faster (AIF's
+            # Mountain Car plan, 1 thread, interleaved in one process: 105.6 against 109.1 ms).
+            return th.bmm(x, weight) + bias
+        return th.baddbmm(bias, x, weight)
 
 
 #: The largest split of :func:`balanced_split`: the repeated weights take k times the predicting members'
