@@ -15,7 +15,7 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
-from aif_core.precision import CastableWeights, cast_layers
+from aif_core.precision import CastableWeights, cast_layers, set_for_block
 
 
 class Normalizer(nn.Module):
@@ -274,18 +274,17 @@ class GaussianEnsemble(nn.Module):
         n_threads = th.get_num_threads() if th.device(device).type == "cpu" else 1
         split = balanced_split(self.n_members, n_threads)
         layers = [*self.hidden, self.head]
-        saved = self.balanced_threads, self.row_split, [layer.split for layer in layers]
-        try:
-            self.balanced_threads, self.row_split = n_threads, split
-            if split > 1:
-                for layer in layers:
-                    weight, bias = (p[: self.n_members].repeat_interleave(split, 0) for p in layer.weights())
-                    layer.split = weight, bias
+        members = self.n_members
+        pairs = [  # each layer's weight and bias, every predicting member repeated k times; None: no split
+            tuple(p[:members].repeat_interleave(split, 0) for p in layer.weights()) if split > 1 else None
+            for layer in layers
+        ]
+        with (
+            set_for_block([self], "balanced_threads", [n_threads]),
+            set_for_block([self], "row_split", [split]),
+            set_for_block(layers, "split", pairs),
+        ):
             yield
-        finally:
-            self.balanced_threads, self.row_split = saved[:2]
-            for layer, pair in zip(layers, saved[2], strict=True):
-                layer.split = pair
 
     @th.no_grad()
     def select_elites(self, errors: th.Tensor) -> None:

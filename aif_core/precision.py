@@ -11,7 +11,7 @@ parameters' dtype again. The copies are detached: the block is for planning, nev
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
-from contextlib import ExitStack, contextmanager
+from contextlib import AbstractContextManager, ExitStack, contextmanager
 
 import torch as th
 from torch import nn
@@ -64,17 +64,24 @@ class CastableLinear(CastableWeights, nn.Linear):
 
 
 @contextmanager
-def cast_layers(layers: Sequence[CastableWeights], dtype: th.dtype) -> Iterator[None]:
-    """For the block, give every layer a ``low_precision`` pair: its weight and bias, detached and cast to
-    ``dtype``; the previous pairs are restored after."""
-    saved = [layer.low_precision for layer in layers]
+def set_for_block(objects: Sequence[object], name: str, values: Sequence[object]) -> Iterator[None]:
+    """For the block, attribute ``name`` of each of ``objects`` is the matching one of ``values``; the
+    previous values are restored after, also when the block raises."""
+    saved = [getattr(obj, name) for obj in objects]
     try:
-        for layer in layers:
-            layer.low_precision = (layer.weight.detach().to(dtype), layer.bias.detach().to(dtype))
+        for obj, value in zip(objects, values, strict=True):
+            setattr(obj, name, value)
         yield
     finally:
-        for layer, pair in zip(layers, saved, strict=True):
-            layer.low_precision = pair
+        for obj, value in zip(objects, saved, strict=True):
+            setattr(obj, name, value)
+
+
+def cast_layers(layers: Sequence[CastableWeights], dtype: th.dtype) -> AbstractContextManager[None]:
+    """For the block, give every layer a ``low_precision`` pair: its weight and bias, detached and cast to
+    ``dtype``; the previous pairs are restored after."""
+    pairs = [(layer.weight.detach().to(dtype), layer.bias.detach().to(dtype)) for layer in layers]
+    return set_for_block(layers, "low_precision", pairs)
 
 
 @contextmanager
