@@ -56,10 +56,12 @@ class CastableLinear(CastableWeights, nn.Linear):
     def forward(self, x: th.Tensor) -> th.Tensor:
         weight, bias = self.weights()
         if th.compiler.is_compiling():
-            # Compiled, the bias add fuses into the activation's pass after it, where addmm would first copy
-            # the bias into every row of its output (CEM-MPC's compiled plan, 1 thread, interleaved in one
-            # process: 27.0 against 27.8 ms); eager, addmm is the faster (59.2 against 60.9 ms).
-            return F.linear(x, weight) + bias
+            # Compiled, the bias add fuses into the activation's pass after it. On CPU inductor rewrites a 2-D
+            # mm + bias into addmm, which first copies the bias into every row of its output (180 copies of
+            # (1000, 64) in a CHI plan); a leading unit dimension makes the add follow a view of the mm,
+            # which that rewrite does not match (1 thread, interleaved in one process: CHI 25.9 against
+            # 27.1 ms, CEM-MPC 26.1 against 27.3). Eager, addmm is the faster (59.2 against 60.9 ms).
+            return F.linear(x[None], weight)[0] + bias
         return F.linear(x, weight, bias)
 
 

@@ -138,3 +138,20 @@ def test_a_compiled_rollout_copies_and_pickles_as_a_fresh_one():
     for clone in (copy.deepcopy(rollout), pickle.loads(pickle.dumps(rollout))):
         assert isinstance(clone, CompiledRollout) and clone is not rollout
         assert (clone.backend, clone.mode, clone.fallback_reason) == ("aot_eager", None, None)
+
+
+def test_compiled_reward_layers_add_the_bias_after_the_product(models):
+    """Inductor on CPU rewrites a 2-D mm + bias into addmm, which copies the bias into every output row
+    before the product; compiled, the reward model's layers must leave the add to the activation's pass."""
+    from torch._inductor.utils import run_and_get_code
+
+    _, reward = models
+    rows = th.randn(64, 3), th.rand(64, 2), th.randn(64, 3)
+    th._dynamo.reset()
+    with th.no_grad():
+        compiled, codes = run_and_get_code(th.compile(reward), *rows)
+        eager = reward(*rows)
+    th.testing.assert_close(compiled, eager, rtol=1e-5, atol=1e-5)
+    code = "\n".join(codes)
+    assert "mm" in code  # the products are in the generated code: the check below looks at the right text
+    assert "addmm" not in code
