@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import torch as th
 
 from aif_core.ensemble import GaussianEnsemble
+from aif_core.memory import keep_freed_memory
 from aif_core.objectives import Objective
 from aif_core.precision import matmul_precision
 from aif_core.reward import RewardFn
@@ -141,6 +142,9 @@ def score_sequences(
     :param matmul_dtype: run the ensemble's and a learned reward model's matmuls in this lower precision
         (``th.bfloat16`` or ``th.float16``, see :mod:`aif_core.precision`); None: the parameters' dtype.
     :return: :class:`SequenceScores` with (B, N) tensors, each summed over the horizon.
+
+    The first call on CPU raises glibc's malloc thresholds for the process (:mod:`aif_core.memory`;
+    ``AIF_KEEP_FREED_MEMORY=0`` turns that off), so that freed outputs are reused, not page-faulted in anew.
     """
     n_batch, n_cand, horizon, action_dim = actions.shape
     if states.shape != (n_batch, ensemble.state_dim):
@@ -148,6 +152,8 @@ def score_sequences(
             f"states must have shape ({n_batch}, {ensemble.state_dim}), got {tuple(states.shape)}"
         )
     check_propagation(propagation, n_particles, ensemble.n_members)
+    if states.device.type == "cpu":
+        keep_freed_memory()  # once per process: page faults were a quarter of an eager thesis-size plan
     with matmul_precision(matmul_dtype, ensemble, reward_fn), ensemble.thread_balanced(states.device):
         if propagation == "mixture":
             return _score_mixture(
