@@ -15,7 +15,7 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
-from aif_core.precision import CastableWeights, cast_layers, set_for_block
+from aif_core.precision import CastableWeights, affine, cast_layers, set_for_block
 
 
 class Normalizer(nn.Module):
@@ -77,13 +77,7 @@ class EnsembleLinear(CastableWeights, nn.Module):
         and so is the output."""
         weight, bias = self.split if split else self.weights()
         n = x.shape[0]
-        weight, bias = weight[:n, :, :columns], bias[:n, :, :columns]
-        if th.compiler.is_compiling():
-            # Compiled, the bias add fuses into the activation's pass after the matmul, where baddbmm would
-            # first copy the bias into every row of its output; eager, baddbmm's one call is the faster (AIF's
-            # Mountain Car plan, 1 thread, interleaved in one process: 105.6 against 109.1 ms).
-            return th.bmm(x, weight) + bias
-        return th.baddbmm(bias, x, weight)
+        return affine(x, weight[:n, :, :columns], bias[:n, :, :columns])
 
 
 #: The largest split of :func:`balanced_split`: the repeated weights take k times the predicting members'

@@ -49,20 +49,34 @@ class CastableWeights:
         return self.low_precision or (self.weight, self.bias)
 
 
+def affine(x: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
+    """``x`` times ``weight`` plus ``bias``, the product of every :class:`CastableWeights` layer: a batched
+    (E, B, in) x (E, in, out) + (E, 1, out) for a 3-D ``weight`` (the ensemble's), else ``nn.Linear``'s
+    (..., in) x (out, in)^T + (out,).
+
+    Eager, one fused call (``baddbmm`` / ``addmm``) is the faster: AIF's Mountain Car plan 105.6 against
+    109.1 ms, the reward model's add 59.2 against 60.9 ms (1 thread, interleaved in one process). Compiled,
+    the bias is added after the product, so that the add fuses into the activation's pass, where the fused
+    call would first copy the bias into every row of its output. A 2-D product gets a leading unit
+    dimension: on CPU inductor rewrites ``mm`` + bias back into ``addmm`` (180 bias copies of (1000, 64) in a
+    CHI plan) but not through the view between them (CHI's plan 25.9 against 27.1 ms, CEM-MPC's 26.1
+    against 27.3 ms, 1 thread, interleaved in one process).
+    """
+    if weight.dim() == 3:
+        if th.compiler.is_compiling():
+            return th.bmm(x, weight) + bias
+        return th.baddbmm(bias, x, weight)
+    if th.compiler.is_compiling():
+        return F.linear(x[None], weight)[0] + bias
+    return F.linear(x, weight, bias)
+
+
 class CastableLinear(CastableWeights, nn.Linear):
     """``nn.Linear`` (same parameters and state dict) that multiplies with its low-precision pair while one is
     set; its input must then have that dtype."""
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        weight, bias = self.weights()
-        if th.compiler.is_compiling():
-            # Compiled, the bias add fuses into the activation's pass after it. On CPU inductor rewrites a 2-D
-            # mm + bias into addmm, which first copies the bias into every row of its output (180 copies of
-            # (1000, 64) in a CHI plan); a leading unit dimension makes the add follow a view of the mm,
-            # which that rewrite does not match (1 thread, interleaved in one process: CHI 25.9 against
-            # 27.1 ms, CEM-MPC 26.1 against 27.3). Eager, addmm is the faster (59.2 against 60.9 ms).
-            return F.linear(x[None], weight)[0] + bias
-        return F.linear(x, weight, bias)
+        return affine(x, *self.weights())
 
 
 @contextmanager

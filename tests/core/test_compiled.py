@@ -140,6 +140,7 @@ def test_a_compiled_rollout_copies_and_pickles_as_a_fresh_one():
         assert (clone.backend, clone.mode, clone.fallback_reason) == ("aot_eager", None, None)
 
 
+@pytest.mark.usefixtures("fresh_compiles")
 def test_compiled_reward_layers_add_the_bias_after_the_product(models):
     """Inductor on CPU rewrites a 2-D mm + bias into addmm, which copies the bias into every output row
     before the product; compiled, the reward model's layers must leave the add to the activation's pass."""
@@ -147,7 +148,6 @@ def test_compiled_reward_layers_add_the_bias_after_the_product(models):
 
     _, reward = models
     rows = th.randn(64, 3), th.rand(64, 2), th.randn(64, 3)
-    th._dynamo.reset()
     with th.no_grad():
         compiled, codes = run_and_get_code(th.compile(reward), *rows)
         eager = reward(*rows)
