@@ -5,7 +5,9 @@ tensors. At the cpu profile's sizes most of its time is elementwise passes (norm
 log-variance clamps, the information gain) and their dispatch, about 230 operators a step, not matmuls.
 Compiled as a whole, the horizon loop is unrolled into one graph and inductor fuses those passes into a few
 C++ loops (it needs only the C++ compiler of the machine); measured paired in one process on AIF's
-Half-Cheetah decision, this was 1.9x faster than eager against 1.4x for compiling one step at a time. CHI's
+Half-Cheetah decision, this was 1.9x faster than eager against 1.4x for compiling one step at a time. At the
+thesis' sizes, where a step runs in several row blocks, a few steps are compiled as one graph that serves
+the whole horizon (:meth:`CompiledRollout.chunk_steps`). CHI's
 plan also rolls its actor through the model once (:func:`aif_core.priors.amortised_prior`): H steps of a
 few dozen operators on one state each, pure dispatch, which compiled runs about 7x faster. The compiled
 forms compute the same values up to float rounding, the rollout's random draws included (inductor falls
@@ -21,8 +23,24 @@ from typing import Any
 
 import torch as th
 
+from aif_core.ensemble import GaussianEnsemble
+from aif_core.objectives import Objective
 from aif_core.priors import amortised_prior
-from aif_core.rollout import SequenceScores, member_fixed_rollout, one_step_block
+from aif_core.rollout import (
+    SequenceScores,
+    cpu_block_rows,
+    member_fixed_rollout,
+    member_fixed_scores,
+    member_fixed_start,
+    member_fixed_steps,
+    one_step_block,
+)
+
+#: The most row blocks (:func:`aif_core.rollout.cpu_block_rows`) of one compiled run of steps where a
+#: step has several: inductor's C++ wrapper compiles in time proportional to the kernels of a graph, and
+#: 30 blocks (5 thesis-sized steps on 2 threads) compiled in 40-43 s; the whole horizon of 30 such steps
+#: with the Python wrapper took 176 s (cold caches).
+CHUNK_BLOCKS = 30
 
 
 class _Compiled:
@@ -66,9 +84,12 @@ class CompiledRollout:
     """:func:`aif_core.rollout.member_fixed_rollout`, compiled, called exactly like it; and
     :meth:`amortised_prior`, :func:`aif_core.priors.amortised_prior` compiled, for CHI's planners.
 
-    The first call of each compiles for its shapes (static: the horizon loop is unrolled); a call with new
-    shapes compiles again, the rollout with inductor's C++ wrapper where its steps run on CPU in one row
-    block (:func:`aif_core.rollout.one_step_block`). If a compiled call raises and the eager function on the
+    The first call of each compiles for its shapes (static: the loop over the steps is unrolled); a call
+    with new shapes compiles again. On CPU the rollout is compiled with inductor's C++ wrapper: the whole
+    horizon as one graph where a step is one row block (:func:`aif_core.rollout.one_step_block`), else
+    :meth:`chunk_steps` steps at a time (:func:`aif_core.rollout.member_fixed_steps`), one graph run for
+    every chunk of the horizon between an eager start and end; on other devices the whole horizon with the
+    Python wrapper. If a compiled call raises and the eager function on the
     same inputs does not, the compiler was at fault (no C++ compiler, an unsupported platform or operator):
     that function warns once and stays eager from then on, and :attr:`fallback_reason` says why. An error
     of the inputs themselves is raised by the eager function, as it would be without compilation.
@@ -83,23 +104,55 @@ class CompiledRollout:
         self.backend = backend
         self.mode = mode
         self._rollout = _Compiled(member_fixed_rollout, "imagined rollout", backend, mode)
+        self._steps = _Compiled(member_fixed_steps, "imagined rollout", backend, mode)
         self._prior = _Compiled(amortised_prior, "amortised prior", backend, mode)
 
     @property
     def fallback_reason(self) -> str | None:
         """Why the rollout or the prior runs eagerly after a failed compilation, or None while both run
         compiled."""
-        return self._rollout.fallback_reason or self._prior.fallback_reason
+        return self._rollout.fallback_reason or self._steps.fallback_reason or self._prior.fallback_reason
 
     def __call__(self, *args: Any) -> SequenceScores:
         # Inductor's C++ wrapper calls the kernels from C++ instead of Python, saving a few microseconds a
         # kernel: at the cpu profile's sizes (one block a step; fresh processes, alternating) AIF's plan
-        # was 3-9% and CEM-MPC's 14% faster, CHI's unchanged. Its compile time grows with the kernels of
-        # the unrolled graph, which row blocks multiply: at the thesis' sizes (27 blocks a step) it had not
-        # finished compiling after 20 minutes, so it is used only where a step is one block.
-        ensemble, _, _, states, actions, n_particles = args[:6]  # member_fixed_rollout's arguments
-        cpp_wrapper = states.device.type == "cpu" and one_step_block(ensemble, actions, n_particles)
-        return self._rollout(*args, cpp_wrapper=cpp_wrapper)
+        # was 3-9% and CEM-MPC's 14% faster, CHI's unchanged; the whole horizon is one graph there. Where a
+        # CPU step runs in several row blocks (the thesis' sizes) the wrapper's compile time grows with the
+        # blocks of the unrolled graph (not done after 20 minutes for 30 steps of 6 blocks), so the steps
+        # are compiled a few at a time (:meth:`chunk_steps`), one graph that serves every chunk: horizon-5
+        # thesis-sized plans on 2 threads, interleaved in one process, 106.6 against 111.0 ms with the
+        # Python wrapper, 201.6 against 207.1 ms on 1 thread.
+        ensemble, reward_fn, objective, states, actions, n_particles, generator, sample_noise = args[:8]
+        if states.device.type != "cpu":
+            return self._rollout(*args)
+        if one_step_block(ensemble, actions, n_particles):
+            return self._rollout(*args, cpp_wrapper=True)
+        discount, terminal_value = args[8:]
+        state = member_fixed_start(ensemble, objective, states, actions, n_particles, generator)
+        horizon, n_steps = actions.shape[2], self.chunk_steps(ensemble, objective, actions, n_particles)
+        for t in range(0, horizon, n_steps):
+            weights = th.tensor([discount**s for s in range(t, t + n_steps)], dtype=th.float64)
+            state = self._steps(
+                ensemble, reward_fn, objective, state, actions[:, :, t : t + n_steps], weights, sample_noise,
+                generator, cpp_wrapper=True,
+            )  # fmt: skip
+        per_member = n_particles // ensemble.n_members
+        return member_fixed_scores(state, actions, per_member, objective, discount, terminal_value)
+
+    @staticmethod
+    def chunk_steps(
+        ensemble: GaussianEnsemble, objective: Objective, actions: th.Tensor, n_particles: int
+    ) -> int:
+        """Steps per compiled run where a CPU step has several row blocks: the largest divisor of the
+        horizon (so that one graph serves every run) whose blocks, particles' and probe rows', number at
+        most :data:`CHUNK_BLOCKS`; at least 1."""
+        n_batch, n_cand, horizon = actions.shape[:3]
+        block = cpu_block_rows(ensemble)
+        blocks = -(-n_batch * n_cand * (n_particles // ensemble.n_members) // block)
+        if objective.uses_members:
+            blocks += -(-n_batch * n_cand // block)  # the probe rows: one per candidate
+        most = max(1, CHUNK_BLOCKS // blocks)
+        return max(k for k in range(1, min(most, horizon) + 1) if horizon % k == 0)
 
     def amortised_prior(self, *args: Any) -> tuple[th.Tensor, th.Tensor]:
         """:func:`aif_core.priors.amortised_prior`, compiled; called as it is (its ``rollout=self`` calls

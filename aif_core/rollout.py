@@ -20,8 +20,9 @@ is a Python loop: candidates, particles and members are batch dimensions of one 
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch as th
 
@@ -325,11 +326,40 @@ def member_fixed_rollout(
     """Scores of (B, N, H, A) ``actions`` from (B, S) ``states`` with member-fixed particles (``"ts"`` when
     ``sample_noise``, else ``"mean"``); :func:`score_sequences` checks the arguments and calls it (or its
     compiled form, :class:`aif_core.CompiledRollout`, which ``compile_rollout`` makes)."""
-    n_batch, n_cand, horizon, action_dim = actions.shape
+    start = member_fixed_start(ensemble, objective, states, actions, n_particles, generator)
+    weights = [discount**t for t in range(actions.shape[2])]
+    end = member_fixed_steps(ensemble, reward_fn, objective, start, actions, weights, sample_noise, generator)
+    return member_fixed_scores(end, actions, n_particles // ensemble.n_members, objective, discount,
+                               terminal_value)  # fmt: skip
+
+
+class RolloutState(NamedTuple):
+    """Where member-fixed particles stand between imagined steps: states (E, M, S), member e's in batch
+    e; the discounted extrinsic sums (E, M) in float64; the epistemic sums (B, N); and each candidate's
+    probe particle (its member, the candidate's index), or None without an epistemic term."""
+
+    x: th.Tensor
+    extrinsic: th.Tensor
+    epistemic: th.Tensor
+    probe: tuple[th.Tensor, th.Tensor] | None
+
+
+def member_fixed_start(
+    ensemble: GaussianEnsemble,
+    objective: Objective,
+    states: th.Tensor,
+    actions: th.Tensor,
+    n_particles: int,
+    generator: th.Generator | None,
+) -> RolloutState:
+    """The particles of (B, N, H, A) ``actions`` at (B, S) ``states`` before the first step, the sums at
+    zero and the probe particles drawn."""
+    n_batch, n_cand = actions.shape[:2]
     n_members, state_dim = ensemble.n_members, ensemble.state_dim
-    # Particles laid out (E, B, N, k): member e's particles form batch e of every batched matmul.
-    shape = (n_members, n_batch, n_cand, n_particles // n_members)
-    x = states[None, :, None, None, :].expand(*shape, state_dim).reshape(n_members, -1, state_dim)
+    # Particles laid out (E, B, N, k): member e's particles form batch e of every batched matmul. Made
+    # contiguous, so that a compiled run of steps sees the strides its later runs see.
+    x = states[None, :, None, None, :].expand(n_members, n_batch, n_cand, n_particles // n_members, state_dim)
+    x = x.reshape(n_members, -1, state_dim).contiguous()
     extrinsic = th.zeros(x.shape[:2], device=x.device, dtype=th.float64)  # as in the mixture path
     epistemic = th.zeros(n_batch, n_cand, device=x.device, dtype=x.dtype)
     probe = None
@@ -337,8 +367,28 @@ def member_fixed_rollout(
         # Each candidate's probe particle: the first particle of a uniformly drawn member.
         member = th.randint(n_members, (n_cand,), device=x.device, generator=generator)
         probe = (member, th.arange(n_cand, device=x.device))
+    return RolloutState(x, extrinsic, epistemic, probe)
+
+
+def member_fixed_steps(
+    ensemble: GaussianEnsemble,
+    reward_fn: RewardFn,
+    objective: Objective,
+    start: RolloutState,
+    actions: th.Tensor,
+    weights: Sequence[float] | th.Tensor,
+    sample_noise: bool,
+    generator: th.Generator | None,
+) -> RolloutState:
+    """The imagined steps of (B, N, K, A) ``actions`` (K of the horizon's steps) from ``start``; step k's
+    extrinsic values are added times ``weights[k]`` (its discount: floats, or a tensor, so that a compiled
+    run of K steps serves every K steps of the horizon)."""
+    n_batch, n_cand, n_steps, action_dim = actions.shape
+    n_members, state_dim = ensemble.n_members, ensemble.state_dim
+    x, extrinsic, epistemic, probe = start
+    shape = (n_members, n_batch, n_cand, x.shape[1] // (n_batch * n_cand))
     probe_x = probe_a = noise = None
-    for t in range(horizon):
+    for t in range(n_steps):
         a = actions[None, :, :, None, t, :].expand(*shape, action_dim).reshape(n_members, -1, action_dim)
         if probe is not None:
             probe_x = x.view(*shape, state_dim)[probe[0], :, probe[1], 0]  # (N, B, S)
@@ -349,10 +399,27 @@ def member_fixed_rollout(
         x, ext, epi = member_fixed_step(
             ensemble, reward_fn, objective, x, a, probe_x, probe_a, noise, generator
         )
-        extrinsic += discount**t * ext.view(extrinsic.shape)
+        extrinsic = extrinsic + weights[t] * ext.view(extrinsic.shape)
         if epi is not None:
-            epistemic += epi.view(n_batch, n_cand)
+            epistemic = epistemic + epi.view(n_batch, n_cand)
+    return RolloutState(x, extrinsic, epistemic, probe)
+
+
+def member_fixed_scores(
+    end: RolloutState,
+    actions: th.Tensor,
+    per_member: int,
+    objective: Objective,
+    discount: float,
+    terminal_value: ValueFn | None,
+) -> SequenceScores:
+    """The (B, N) scores after the horizon's last step (``per_member``: particles per member and
+    candidate), the terminal value added."""
+    n_batch, n_cand, horizon = actions.shape[:3]
+    x, extrinsic, epistemic = end.x, end.extrinsic, end.epistemic
     if terminal_value is not None:
-        extrinsic += discount**horizon * terminal_value(x.reshape(-1, state_dim)).view(extrinsic.shape)
-    extrinsic = extrinsic.view(shape).mean((0, 3))
+        extrinsic = extrinsic + discount**horizon * terminal_value(x.reshape(-1, x.shape[-1])).view(
+            extrinsic.shape
+        )
+    extrinsic = extrinsic.view(x.shape[0], n_batch, n_cand, per_member).mean((0, 3))
     return SequenceScores(objective.combine(extrinsic, epistemic), extrinsic, epistemic)

@@ -17,8 +17,10 @@ from aif_core import (
     member_fixed_rollout,
     score_sequences,
 )
+from aif_core import compiled as compiled_module
+from aif_core import rollout as rollout_module
 from aif_core.priors import amortised_prior
-from aif_core.rollout import cpu_block_rows
+from aif_core.rollout import cpu_block_rows, member_fixed_steps
 
 
 @pytest.fixture(scope="module")
@@ -57,17 +59,77 @@ def test_compiled_scores_match_the_eager_scores(models, propagation, seeded):
     assert scores[0].epistemic.abs().max() > 0  # the probe ran: a comparison of zeros would prove nothing
 
 
-def test_the_cpp_wrapper_compiles_where_a_step_is_one_cpu_block(models, monkeypatch):
+def test_cpu_rollouts_compile_with_the_cpp_wrapper_whole_or_in_chunks_of_steps(models, monkeypatch):
     ensemble, reward = models
     rollout = CompiledRollout()
     seen = []
-    monkeypatch.setattr(rollout, "_rollout", lambda *args, cpp_wrapper: seen.append(cpp_wrapper))
+    monkeypatch.setattr(
+        rollout, "_rollout", lambda *args, cpp_wrapper=False: seen.append(("horizon", cpp_wrapper))
+    )
+
+    def steps(*args, cpp_wrapper=False):
+        seen.append(("steps", cpp_wrapper, args[4].shape[2]))
+        return member_fixed_steps(*args)  # eagerly: the end of the rollout needs the chunks' states
+
+    monkeypatch.setattr(rollout, "_steps", steps)
+    monkeypatch.setattr(compiled_module, "CHUNK_BLOCKS", 4)  # 2 blocks a step below: 2 steps a chunk
     block = cpu_block_rows(ensemble)  # rows per member of one block
     n = ensemble.n_members  # one particle per member: a candidate's rows per member are 1
     for n_cand, device in ((block, "cpu"), (block + 1, "cpu"), (block, "meta")):
-        states, actions = th.zeros(1, 3, device=device), th.zeros(1, n_cand, 2, 2, device=device)
-        rollout(ensemble, reward, Objective("reward"), states, actions, n, None, False, 1.0, None)
-    assert seen == [True, False, False]
+        states, actions = th.zeros(1, 3, device=device), th.zeros(1, n_cand, 6, 2, device=device)
+        with th.no_grad():
+            rollout(ensemble, reward, Objective("reward"), states, actions, n, None, False, 0.9, None)
+    # One block a step: the whole horizon in one graph; several: 3 runs of one 2-step graph; not a CPU:
+    # the whole horizon with the Python wrapper.
+    assert seen == [("horizon", True)] + [("steps", True, 2)] * 3 + [("horizon", False)]
+
+
+def test_the_steps_of_a_compiled_run_divide_the_horizon_within_the_blocks(models):
+    ensemble, _ = models
+    block, n = cpu_block_rows(ensemble), ensemble.n_members
+    feef, reward = Objective("feef", preferred_reward=None), Objective("reward")
+
+    def chunk(objective: Objective, n_cand: int, horizon: int) -> int:
+        actions = th.empty(1, n_cand, horizon, 2, device="meta")
+        return CompiledRollout.chunk_steps(ensemble, objective, actions, n)
+
+    # 3 blocks of particles and 3 of probe rows a step: at most 5 steps (30 blocks).
+    assert [chunk(feef, 3 * block, h) for h in (30, 4, 7, 1)] == [5, 4, 1, 1]
+    assert chunk(feef, 3 * block - 1, 30) == 5  # a partial block counts as a block
+    assert chunk(feef, 6 * block, 30) == 2  # 12 blocks a step
+    assert chunk(reward, 3 * block, 30) == 10  # no probe rows
+    assert chunk(feef, 20 * block, 30) == 1  # 40 blocks a step: one step at a time
+
+
+@pytest.mark.usefixtures("fresh_compiles")
+def test_chunks_of_compiled_steps_score_as_the_eager_rollout_with_one_graph(models, monkeypatch):
+    ensemble, reward = models
+    objective = Objective("feef", preferred_reward=None, ig_variance_floor=0.3)
+    # One start state and a particle per member (the thesis' form): the particles' first states are a
+    # view of it, which must not make the first run a graph of its own.
+    states, actions = th.randn(1, 3), th.rand(1, 10, 6, 2) * 2 - 1
+    # Blocks of 3 rows per member: 4 of the 10 particles per member, 4 of the 10 probe rows; at most 16
+    # blocks a run: 2 steps, 3 runs of the horizon of 6.
+    monkeypatch.setattr(rollout_module, "CPU_BLOCK_FLOATS", 3 * ensemble.n_members * ensemble.widest_layer)
+    monkeypatch.setattr(compiled_module, "CHUNK_BLOCKS", 16)
+    rollout = CompiledRollout()
+    assert rollout.chunk_steps(ensemble, objective, actions, 4) == 2
+    from torch._dynamo.utils import counters
+
+    counters.clear()
+    scores = []
+    with th.no_grad():
+        for r in (None, rollout, rollout):  # the second compiled plan reuses the graph
+            generator = th.Generator().manual_seed(1)
+            scores.append(score_sequences(ensemble, reward, objective, states, actions, 4, generator, "ts",
+                                          discount=0.9, terminal_value=lambda x: x.sum(-1),
+                                          rollout=r))  # fmt: skip
+    assert rollout.fallback_reason is None
+    assert counters["stats"]["unique_graphs"] == 1
+    for compiled in scores[1:]:
+        for name in ("score", "extrinsic", "epistemic"):
+            th.testing.assert_close(getattr(compiled, name), getattr(scores[0], name), rtol=1e-5, atol=1e-5)
+    assert scores[0].epistemic.abs().min() > 0
 
 
 def _rollout_args(models, states: th.Tensor) -> tuple:
