@@ -136,8 +136,7 @@ class CompiledRollout:
                 ensemble, reward_fn, objective, state, actions[:, :, t : t + n_steps], weights, sample_noise,
                 generator, cpp_wrapper=True,
             )  # fmt: skip
-        per_member = n_particles // ensemble.n_members
-        return member_fixed_scores(state, actions, per_member, objective, discount, terminal_value)
+        return member_fixed_scores(state, actions, objective, discount, terminal_value)
 
     @staticmethod
     def chunk_steps(

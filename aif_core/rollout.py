@@ -329,8 +329,7 @@ def member_fixed_rollout(
     start = member_fixed_start(ensemble, objective, states, actions, n_particles, generator)
     weights = [discount**t for t in range(actions.shape[2])]
     end = member_fixed_steps(ensemble, reward_fn, objective, start, actions, weights, sample_noise, generator)
-    return member_fixed_scores(end, actions, n_particles // ensemble.n_members, objective, discount,
-                               terminal_value)  # fmt: skip
+    return member_fixed_scores(end, actions, objective, discount, terminal_value)
 
 
 class RolloutState(NamedTuple):
@@ -408,15 +407,15 @@ def member_fixed_steps(
 def member_fixed_scores(
     end: RolloutState,
     actions: th.Tensor,
-    per_member: int,
     objective: Objective,
     discount: float,
     terminal_value: ValueFn | None,
 ) -> SequenceScores:
-    """The (B, N) scores after the horizon's last step (``per_member``: particles per member and
-    candidate), the terminal value added."""
+    """The (B, N) scores of (B, N, H, A) ``actions`` after the horizon's last step, the terminal value
+    added."""
     n_batch, n_cand, horizon = actions.shape[:3]
     x, extrinsic, epistemic = end.x, end.extrinsic, end.epistemic
+    per_member = x.shape[1] // (n_batch * n_cand)  # particles per member and candidate
     if terminal_value is not None:
         extrinsic = extrinsic + discount**horizon * terminal_value(x.reshape(-1, x.shape[-1])).view(
             extrinsic.shape
