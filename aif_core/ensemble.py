@@ -76,8 +76,12 @@ class EnsembleLinear(CastableWeights, nn.Module):
         each of the :attr:`split` members' rows as k batches (:meth:`GaussianEnsemble.thread_balanced`),
         and so is the output."""
         weight, bias = self.split if split else self.weights()
-        n = x.shape[0]
-        return affine(x, weight[:n, :, :columns], bias[:n, :, :columns])
+        # Views only where they select something: an eager plan is bound by the operators it dispatches.
+        if x.shape[0] != weight.shape[0]:
+            weight, bias = weight[: x.shape[0]], bias[: x.shape[0]]
+        if columns is not None:
+            weight, bias = weight[..., :columns], bias[..., :columns]
+        return affine(x, weight, bias)
 
 
 #: The largest split of :func:`balanced_split`: the repeated weights take k times the predicting members'
@@ -234,8 +238,10 @@ class GaussianEnsemble(nn.Module):
     def _head(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
         """The head's mean and raw log-variance on ``features``, and its members' log-variance bounds."""
         mean, logvar = self._head_output(features).to(self.max_logvar.dtype).chunk(2, dim=-1)
-        n = features.shape[0]
-        return mean, logvar, self.max_logvar[:n], self.min_logvar[:n]
+        max_logvar, min_logvar = self.max_logvar, self.min_logvar
+        if features.shape[0] != max_logvar.shape[0]:  # views only where E' < E, as in EnsembleLinear
+            max_logvar, min_logvar = max_logvar[: features.shape[0]], min_logvar[: features.shape[0]]
+        return mean, logvar, max_logvar, min_logvar
 
     def head_mean(self, features: th.Tensor) -> th.Tensor:
         """The mean half of :meth:`moments` alone, (E', B, S): the head's mean columns, without the
