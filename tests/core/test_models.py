@@ -319,3 +319,32 @@ def test_compiled_scores_in_row_blocks_equal_the_eager_scores(monkeypatch, threa
     for name in ("score", "extrinsic", "epistemic"):
         th.testing.assert_close(getattr(scores[1], name), getattr(scores[0], name), rtol=1e-5, atol=1e-5)
     assert scores[0].epistemic.abs().min() > 0
+
+
+class _Dispatched(th.utils._python_dispatch.TorchDispatchMode):
+    """Records the aten operators dispatched inside it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.ops: list[str] = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.ops.append(func.overloadpacket.__name__)
+        return func(*args, **(kwargs or {}))
+
+
+@pytest.mark.parametrize("n_elites", [None, 2])
+def test_eager_layers_take_views_of_their_members_only_where_some_predict(n_elites):
+    """An eager plan is bound by the operators it dispatches: a prediction of every member must not slice the
+    weights, the biases or the log-variance bounds (one alias or slice per layer call before), while elites
+    take views of the first E' members."""
+    ensemble = GaussianEnsemble(3, 2, ensemble_size=4, hidden_sizes=(8, 8), n_elites=n_elites)
+    states, actions = th.randn(6, 3), th.rand(6, 2)
+    with th.no_grad(), _Dispatched() as dispatched:
+        mean, variance = ensemble.mean_variance(ensemble.features(states, actions))
+    assert mean.shape == variance.shape == (ensemble.n_members, 6, 3)
+    views = [op for op in dispatched.ops if op in ("slice", "alias")]
+    if n_elites is None:
+        assert views == []
+    else:  # 3 layers' weights and biases, and the two bounds
+        assert len(views) == 8
