@@ -76,12 +76,17 @@ class EnsembleLinear(CastableWeights, nn.Module):
         each of the :attr:`split` members' rows as k batches (:meth:`GaussianEnsemble.thread_balanced`),
         and so is the output."""
         weight, bias = self.split if split else self.weights()
-        # Views only where they select something: an eager plan is bound by the operators it dispatches.
-        if x.shape[0] != weight.shape[0]:
-            weight, bias = weight[: x.shape[0]], bias[: x.shape[0]]
+        weight, bias = first_members(weight, x.shape[0]), first_members(bias, x.shape[0])
         if columns is not None:
             weight, bias = weight[..., :columns], bias[..., :columns]
         return affine(x, weight, bias)
+
+
+def first_members(tensor: th.Tensor, n: int) -> th.Tensor:
+    """The first ``n`` members' entries of a per-member ``tensor`` (E, ...): a view where ``n < E``, the
+    tensor itself otherwise, since an eager plan is bound by the operators it dispatches (a slice at every
+    layer call made AIF's Mountain Car plan 0.94-0.95x of 858202e's against 0.98x without)."""
+    return tensor if tensor.shape[0] == n else tensor[:n]
 
 
 #: The largest split of :func:`balanced_split`: the repeated weights take k times the predicting members'
@@ -238,10 +243,8 @@ class GaussianEnsemble(nn.Module):
     def _head(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
         """The head's mean and raw log-variance on ``features``, and its members' log-variance bounds."""
         mean, logvar = self._head_output(features).to(self.max_logvar.dtype).chunk(2, dim=-1)
-        max_logvar, min_logvar = self.max_logvar, self.min_logvar
-        if features.shape[0] != max_logvar.shape[0]:  # views only where E' < E, as in EnsembleLinear
-            max_logvar, min_logvar = max_logvar[: features.shape[0]], min_logvar[: features.shape[0]]
-        return mean, logvar, max_logvar, min_logvar
+        n = features.shape[0]
+        return mean, logvar, first_members(self.max_logvar, n), first_members(self.min_logvar, n)
 
     def head_mean(self, features: th.Tensor) -> th.Tensor:
         """The mean half of :meth:`moments` alone, (E', B, S): the head's mean columns, without the
