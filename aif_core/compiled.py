@@ -27,13 +27,12 @@ from aif_core.ensemble import GaussianEnsemble
 from aif_core.objectives import Objective
 from aif_core.priors import amortised_prior
 from aif_core.rollout import (
+    RolloutState,
     SequenceScores,
-    cpu_block_rows,
     member_fixed_rollout,
-    member_fixed_scores,
-    member_fixed_start,
     member_fixed_steps,
     one_step_block,
+    step_blocks,
 )
 
 #: The most row blocks (:func:`aif_core.rollout.cpu_block_rows`) of one compiled run of steps where a
@@ -122,21 +121,20 @@ class CompiledRollout:
         # are compiled a few at a time (:meth:`chunk_steps`), one graph that serves every chunk: horizon-5
         # thesis-sized plans on 2 threads, interleaved in one process, 106.6 against 111.0 ms with the
         # Python wrapper, 201.6 against 207.1 ms on 1 thread.
-        ensemble, reward_fn, objective, states, actions, n_particles, generator, sample_noise = args[:8]
+        ensemble, _, objective, states, actions, n_particles = args[:6]  # member_fixed_rollout's arguments
         if states.device.type != "cpu":
             return self._rollout(*args)
         if one_step_block(ensemble, actions, n_particles):
             return self._rollout(*args, cpp_wrapper=True)
-        discount, terminal_value = args[8:]
-        state = member_fixed_start(ensemble, objective, states, actions, n_particles, generator)
-        horizon, n_steps = actions.shape[2], self.chunk_steps(ensemble, objective, actions, n_particles)
-        for t in range(0, horizon, n_steps):
-            weights = th.tensor([discount**s for s in range(t, t + n_steps)], dtype=th.float64)
-            state = self._steps(
-                ensemble, reward_fn, objective, state, actions[:, :, t : t + n_steps], weights, sample_noise,
-                generator, cpp_wrapper=True,
-            )  # fmt: skip
-        return member_fixed_scores(state, actions, objective, discount, terminal_value)
+        chunk = self.chunk_steps(ensemble, objective, actions, n_particles)
+        return member_fixed_rollout(*args, steps=self._compiled_steps, chunk=chunk)
+
+    def _compiled_steps(self, *args: Any) -> RolloutState:
+        """:func:`aif_core.rollout.member_fixed_steps`, compiled with the C++ wrapper; the discounts as a
+        tensor, so that every chunk of the horizon runs the one graph."""
+        *head, weights, sample_noise, generator = args
+        weights = th.tensor(weights, dtype=th.float64)
+        return self._steps(*head, weights, sample_noise, generator, cpp_wrapper=True)
 
     @staticmethod
     def chunk_steps(
@@ -145,12 +143,8 @@ class CompiledRollout:
         """Steps per compiled run where a CPU step has several row blocks: the largest divisor of the
         horizon (so that one graph serves every run) whose blocks, particles' and probe rows', number at
         most :data:`CHUNK_BLOCKS`; at least 1."""
-        n_batch, n_cand, horizon = actions.shape[:3]
-        block = cpu_block_rows(ensemble)
-        blocks = -(-n_batch * n_cand * (n_particles // ensemble.n_members) // block)
-        if objective.uses_members:
-            blocks += -(-n_batch * n_cand // block)  # the probe rows: one per candidate
-        most = max(1, CHUNK_BLOCKS // blocks)
+        horizon = actions.shape[2]
+        most = max(1, CHUNK_BLOCKS // step_blocks(ensemble, actions, n_particles, objective.uses_members))
         return max(k for k in range(1, min(most, horizon) + 1) if horizon % k == 0)
 
     def amortised_prior(self, *args: Any) -> tuple[th.Tensor, th.Tensor]:

@@ -55,6 +55,9 @@ class SequenceScores:
 #: The signature of :func:`member_fixed_rollout`, or of its compiled form (:class:`aif_core.CompiledRollout`).
 RolloutFn = Callable[..., SequenceScores]
 
+#: The signature of :func:`member_fixed_steps`, or of a compiled run of them.
+StepsFn = Callable[..., "RolloutState"]
+
 
 def imagine_step(
     ensemble: GaussianEnsemble,
@@ -224,10 +227,18 @@ def cpu_block_rows(ensemble: GaussianEnsemble) -> int:
     return max(split, floats // (ensemble.n_members * ensemble.widest_layer) // split * split)
 
 
+def step_blocks(ensemble: GaussianEnsemble, actions: th.Tensor, n_particles: int, probe: bool = False) -> int:
+    """Row blocks (:func:`cpu_block_rows`) of a compiled CPU step of the (B, N, H, A) candidates'
+    member-fixed particles, with ``probe`` also those of the probe rows (one per candidate)."""
+    block, candidates = cpu_block_rows(ensemble), actions.shape[0] * actions.shape[1]
+    blocks = -(-candidates * (n_particles // ensemble.n_members) // block)
+    return blocks + (-(-candidates // block) if probe else 0)
+
+
 def one_step_block(ensemble: GaussianEnsemble, actions: th.Tensor, n_particles: int) -> bool:
-    """Whether a compiled CPU step of the (B, N, H, A) candidates' member-fixed particles is one block."""
-    rows_per_member = actions.shape[0] * actions.shape[1] * (n_particles // ensemble.n_members)
-    return rows_per_member <= cpu_block_rows(ensemble)
+    """Whether a compiled CPU step of the (B, N, H, A) candidates' member-fixed particles is one block (its
+    probe rows, at most as many per member, then too)."""
+    return step_blocks(ensemble, actions, n_particles) == 1
 
 
 def row_blocks(n_rows: int, size: int | None) -> list[slice]:
@@ -322,14 +333,34 @@ def member_fixed_rollout(
     sample_noise: bool,
     discount: float,
     terminal_value: ValueFn | None,
+    steps: StepsFn | None = None,
+    chunk: int | None = None,
 ) -> SequenceScores:
     """Scores of (B, N, H, A) ``actions`` from (B, S) ``states`` with member-fixed particles (``"ts"`` when
     ``sample_noise``, else ``"mean"``); :func:`score_sequences` checks the arguments and calls it (or its
-    compiled form, :class:`aif_core.CompiledRollout`, which ``compile_rollout`` makes)."""
-    start = member_fixed_start(ensemble, objective, states, actions, n_particles, generator)
-    weights = [discount**t for t in range(actions.shape[2])]
-    end = member_fixed_steps(ensemble, reward_fn, objective, start, actions, weights, sample_noise, generator)
-    return member_fixed_scores(end, actions, objective, discount, terminal_value)
+    compiled form, :class:`aif_core.CompiledRollout`, which ``compile_rollout`` makes).
+
+    :param steps: runs ``chunk`` steps (None: :func:`member_fixed_steps`; a compiled run of them, see
+        :meth:`aif_core.CompiledRollout.chunk_steps`).
+    :param chunk: steps per call of ``steps``, a divisor of H (None: the whole horizon at once).
+    """
+    steps = steps or member_fixed_steps
+    horizon = actions.shape[2]
+    chunk = chunk or horizon
+    state = member_fixed_start(ensemble, objective, states, actions, n_particles, generator)
+    for t in range(0, horizon, chunk):
+        weights = [discount**s for s in range(t, t + chunk)]
+        state = steps(
+            ensemble,
+            reward_fn,
+            objective,
+            state,
+            actions[:, :, t : t + chunk],
+            weights,
+            sample_noise,
+            generator,
+        )
+    return member_fixed_scores(state, actions, objective, discount, terminal_value)
 
 
 class RolloutState(NamedTuple):
