@@ -1,4 +1,4 @@
-"""Probabilistic ensemble transition model p(s_{t+1} | s_t, a_t, theta) (thesis §3.4.5, SPEC §1).
+"""Probabilistic ensemble transition model p(s_{t+1} | s_t, a_t, theta) (thesis §3.4.5, eq. 3.19-3.21).
 
 The E members are particles of p(theta | D). Every member predicts a diagonal Gaussian over the *state
 delta* s_{t+1} - s_t. All members are evaluated together: weights are stacked along a leading ensemble
@@ -188,7 +188,7 @@ class GaussianEnsemble(nn.Module):
     def forward(self, states: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Moments of every member's prediction of the normalised delta.
 
-        :param states: (B, S), evaluated by every predicting member (same input for all members, SPEC §2),
+        :param states: (B, S), evaluated by every predicting member (same input for all members, Algorithm 1),
             or (E', B, S), one batch for each of the first E' members (training on bootstraps: all E).
         :param actions: (B, A) or (E', B, A), matching ``states``.
         :return: mean and log-variance, each (E', B, S) with E' = ``n_members`` for 2-D inputs, in

@@ -1,4 +1,4 @@
-"""Terms of the policy objective: free energy of the expected future and its baselines (SPEC §2).
+"""Terms of the policy objective: free energy of the expected future and its baselines (thesis eq. 3.13-3.18).
 
 Each term is a function of the quantities a rollout step produces: the mean reward f(s_tau, a_tau) of the
 unit-variance reward likelihood, and every ensemble member's Gaussian prediction of the next state, all
@@ -103,7 +103,7 @@ def knn_information_gain(
 def information_gain(
     mean: th.Tensor, logvar: th.Tensor, estimator: str = "kl", generator: th.Generator | None = None
 ) -> th.Tensor:
-    """Parameter information gain IG = H[E_theta q(s|theta)] - E_theta H[q(s|theta)] (eq. 3.13, SPEC §2).
+    """Parameter information gain IG = H[E_theta q(s|theta)] - E_theta H[q(s|theta)] (eq. 3.13).
 
     :param mean: (E, M, S) member means, all members evaluated on the same M input states.
     :param logvar: (E, M, S) member log-variances.
@@ -184,7 +184,7 @@ class Objective:
     ========== ================================= =====================================
 
     With ``preferred_reward=None`` the extrinsic value of feef and efe is the expected reward: for a dense
-    reward with no known maximum this is the limit the thesis points to (eq. 3.6, SPEC §2).
+    reward with no known maximum this is the limit the thesis points to (eq. 3.6).
 
     :param name: one of ``OBJECTIVES``.
     :param info_weight: weight of the epistemic value.

@@ -1,6 +1,6 @@
 """Iterative planners over a diagonal Gaussian q(pi) on action sequences in [-1, 1]^{H x A}.
 
-One loop, two refit rules (SPEC §3):
+One loop, two refit rules (thesis §3.4.3 and §6.2.2):
 
 - ``"cem"`` (§3.4.3): refit to the uniform mean and spread of the top-k candidates.
 - ``"mirror"`` (VI-MPC, §6.2.2, eq. 6.18 and 6.21-6.23): weights w_k ∝ exp(R_k / beta) q(a_k)^(-kappa),

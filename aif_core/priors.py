@@ -16,17 +16,24 @@ looks like a step to its few nodes).
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import torch as th
 
 from aif_core.ensemble import GaussianEnsemble
 
-if TYPE_CHECKING:  # aif_core.compiled compiles this module's amortised_prior
-    from aif_core.compiled import CompiledRollout
-
 #: ``policy_fn(states) -> (mu, sigma)``: (B, S) states -> (B, A) mean and std of the pre-squash Gaussian.
 PolicyFn = Callable[[th.Tensor], tuple[th.Tensor, th.Tensor]]
+
+
+class PriorRollout(Protocol):
+    """What :func:`amortised_prior` hands its work to when given one: :class:`aif_core.CompiledRollout`,
+    which compiles this module's eager rollout (so this module does not import it)."""
+
+    def amortised_prior(
+        self, ensemble: GaussianEnsemble, policy_fn: PolicyFn, states: th.Tensor, horizon: int, n_points: int
+    ) -> tuple[th.Tensor, th.Tensor]: ...
+
 
 #: Beyond |u| = 20, tanh(u) equals +-1 to float64 precision (and cosh(u) would soon overflow float32).
 _TANH_SATURATION = 20.0
@@ -75,7 +82,7 @@ def amortised_prior(
     states: th.Tensor,
     horizon: int,
     n_points: int = 257,
-    rollout: CompiledRollout | None = None,
+    rollout: PriorRollout | None = None,
 ) -> tuple[th.Tensor, th.Tensor]:
     """Roll an amortised policy through the ensemble to get the planner's initial q(a_{t:T}) (eq. 6.25).
 

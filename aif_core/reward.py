@@ -1,4 +1,4 @@
-"""Reward model p(o_r | s, a) = N(f_lambda(s, a), 1) (thesis §3.4.5, SPEC §1).
+"""Reward model p(o_r | s, a) = N(f_lambda(s, a), 1) (thesis §3.4.5, eq. 3.19-3.21).
 
 The model is trained on aligned rows (s_t, a_t) -> r_t, or (s_t, a_t, s_{t+1}) -> r_t with
 ``next_state=True``, and queried with the same pairing in imagined rollouts. The thesis defines the reward

@@ -1,4 +1,4 @@
-"""Particle propagation through the ensemble and scoring of action sequences (Algorithm 1, SPEC §2).
+"""Particle propagation through the ensemble and scoring of action sequences (thesis Algorithm 1).
 
 Every candidate sequence is followed by P particles, propagated in one of three ways (``propagation``):
 
@@ -84,7 +84,7 @@ def imagine_step(
         # Reward-only scores need just the mixture draw: evaluate the drawn member alone.
         mean = logvar = None
         next_states = ensemble.sample_one_member(states, actions, generator)
-    # The reward of step tau is scored on (s_tau, a_tau), the pairing it was trained on (SPEC §1).
+    # The reward of step tau is scored on (s_tau, a_tau), the pairing it was trained on (thesis §3.4.5).
     reward = reward_fn(states, actions, next_states)
     extrinsic, epistemic = objective.step_values(reward, mean, logvar, generator)
     return next_states, extrinsic, epistemic

@@ -10,15 +10,15 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from benchmarks import progress, store
-from benchmarks.algorithms import ALGORITHMS
-from benchmarks.jobs import Job
-from benchmarks.machine import device_problem
-from benchmarks.profiles import PROFILES
-from benchmarks.report import available, write_claims, write_report
-from benchmarks.runners import make_runner
-from benchmarks.suites import SUITES
-from benchmarks.tasks import TASKS
+from benchmarks.harness import progress, store
+from benchmarks.harness.jobs import Job
+from benchmarks.harness.machine import device_problem
+from benchmarks.harness.runners import make_runner
+from benchmarks.reports.report import available, write_claims, write_report
+from benchmarks.suites.algorithms import ALGORITHMS
+from benchmarks.suites.profiles import PROFILES
+from benchmarks.suites.registry import SUITES
+from benchmarks.suites.tasks import TASKS
 
 DEFAULT_RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -202,7 +202,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m benchmarks") 
     if args.command == "quick":
         args.suite, args.task, args.algorithm, args.seeds = "quick", None, None, None
     if SUITES.get(args.suite) is not None and SUITES[args.suite].kind == "batched":
-        from benchmarks.ch4 import run_suite
+        from benchmarks.suites.ch4 import run_suite
 
         profile = args.profile or SUITES[args.suite].default_profile
         return run_suite(profile, args.results_dir, args.seeds, args.task)
@@ -211,7 +211,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m benchmarks") 
     if problem is not None:
         parser.error(problem)
     if SUITES[args.suite].kind == "throughput":
-        from benchmarks.throughput_suite import run_throughput
+        from benchmarks.studies.throughput_suite import run_throughput
 
         return run_throughput(jobs[0].profile, args.results_dir, args.threads)
     if args.jobs < 1 or (args.threads is not None and args.threads < 1):

@@ -24,8 +24,8 @@ from gymnasium.utils.env_checker import check_env as gymnasium_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import sb3_aif
-from benchmarks.task_envs import ANT_MAZE_ID, CUP_CATCH_ID, register_task_envs
-from benchmarks.toy_text import TASKS as TOY_TEXT_TASKS
+from benchmarks.suites.task_envs import ANT_MAZE_ID, CUP_CATCH_ID, register_task_envs
+from benchmarks.suites.toy_text import TASKS as TOY_TEXT_TASKS
 
 #: Every env id the project registers, the benchmark-only ones, and the gymnasium tasks the ch4 suite
 #: builds (with its make kwargs).
@@ -85,7 +85,7 @@ import gymnasium as gym
 from gymnasium.utils.passive_env_checker import env_render_passive_checker
 import numpy as np
 import sb3_aif
-from benchmarks.task_envs import register_task_envs
+from benchmarks.suites.task_envs import register_task_envs
 
 register_task_envs()
 env_id, kwargs, modes = sys.argv[1], json.loads(sys.argv[2]), json.loads(sys.argv[3])

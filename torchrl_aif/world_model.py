@@ -1,9 +1,9 @@
-"""The learned generative model as a TensorDict module (thesis §3.4.5, SPEC §1).
+"""The learned generative model as a TensorDict module (thesis §3.4.5, eq. 3.19-3.21).
 
 :class:`EnsembleWorldModel` wraps :class:`aif_core.GaussianEnsemble` (the transition model) and a reward
 model (:class:`aif_core.RewardModel` or a known reward function). All mathematics is the core's; this file
 only moves tensors between TensorDict keys and maps actions between the env's bounds and the core's
-[-1, 1] (SPEC: actions live in [-1, 1] throughout the planners).
+[-1, 1] (actions live in [-1, 1] throughout the planners).
 """
 
 from __future__ import annotations

@@ -67,7 +67,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
     :param info_weight: weight of the information gain (or, for "variance", of the output variance).
     :param extrinsic_weight: weight of the extrinsic term.
     :param preferred_reward: mean of the preference prior p^Phi(o_r), the task's maximum reward (§3.4.5
-        "Global prior"); None scores the expected reward instead (SPEC §2, dense rewards).
+        "Global prior"); None scores the expected reward instead (thesis eq. 3.13-3.18, dense rewards).
     :param preferred_reward_std: standard deviation of the preference prior (thesis: 1).
     :param ig_estimator: "kl" (default), "bhattacharyya", "renyi" or "knn" (the original code's); see
         :mod:`aif_core.objectives`.
@@ -119,7 +119,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         ``(n, "step" | "episode")`` tuple. With several envs SB3 only collects by steps: an episode
         frequency is then converted to ``n * episode length`` steps, read from the env's spec.
     :param reward_fn: a known reward ``fn(s, a, s_next) -> r`` on torch tensors in place of the learned
-        reward model (SPEC §1), or None.
+        reward model (thesis §3.4.5), or None.
     :param action_noise: optional SB3 action noise added to planned actions while learning.
     :param replay_buffer_class: SB3's replay buffer class: None (``ReplayBuffer``) or a ``ReplayBuffer``
         subclass that keeps its arrays; others raise ``ValueError`` (the model fits read every stored

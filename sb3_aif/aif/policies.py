@@ -1,7 +1,8 @@
 """Policy of the active-inference agent: it holds the learned models and plans every action.
 
-Data flow of one step (SPEC §2-3): observation -> planner samples action sequences -> particles propagate
-through the ensemble -> the objective scores each sequence -> the planner refits -> first mean action.
+Data flow of one step (thesis Algorithm 1, §3.4.3): observation -> planner samples action sequences ->
+particles propagate through the ensemble -> the objective scores each sequence -> the planner refits -> first
+mean action.
 """
 
 from __future__ import annotations

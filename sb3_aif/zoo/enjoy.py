@@ -3,7 +3,7 @@ evaluation of a trained agent."""
 
 from __future__ import annotations
 
-from sb3_aif.zoo import register_algos
+from sb3_aif.zoo.registry import register_algos
 
 
 def main() -> None:

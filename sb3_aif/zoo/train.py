@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from sb3_aif.zoo import register_algos, with_default_conf
+from sb3_aif.zoo.registry import register_algos, with_default_conf
 
 
 def main() -> None:

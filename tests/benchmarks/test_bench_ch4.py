@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import torch as th
 
-from benchmarks.ch4 import Ch4Config, learning_run, log_preferences, true_model
+from benchmarks.suites.ch4 import Ch4Config, learning_run, log_preferences, true_model
 
 
 def test_ch4_suite_runs_and_reports(run_bench: Callable, tmp_path: Path) -> None:
@@ -52,7 +52,7 @@ def test_true_model_and_random_agents_match_the_world() -> None:
 
 
 def test_toy_text_runs_every_algorithm_at_equal_steps(tmp_path: Path) -> None:
-    from benchmarks.toy_text import ALGORITHMS, load, markdown, run_toy_text
+    from benchmarks.suites.toy_text import ALGORITHMS, load, markdown, run_toy_text
 
     records = run_toy_text(tmp_path, (0,), steps=150, tasks=("frozenlake8x8",), eval_episodes=2)
     assert [r["algorithm"] for r in records] == list(ALGORITHMS) and {r["steps"] for r in records} == {150}

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from benchmarks import store
 from benchmarks.__main__ import main
-from benchmarks.claims import FAILS, HOLDS, NOT_RUN, evaluate
-from benchmarks.store import JobRecords
+from benchmarks.harness import store
+from benchmarks.harness.store import JobRecords
+from benchmarks.reports.claims import FAILS, HOLDS, NOT_RUN, evaluate
 
 
 def job(suite: str, task: str, algorithm: str, seed: int, episodes: list[dict], **env_kwargs) -> JobRecords:

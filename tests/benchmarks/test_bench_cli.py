@@ -10,12 +10,12 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import store
 from benchmarks.__main__ import build_parser, main
-from benchmarks.algorithms import ALGORITHMS
-from benchmarks.profiles import PROFILES
-from benchmarks.suites import SUITES
-from benchmarks.tasks import TASKS
+from benchmarks.harness import store
+from benchmarks.suites.algorithms import ALGORITHMS
+from benchmarks.suites.profiles import PROFILES
+from benchmarks.suites.registry import SUITES
+from benchmarks.suites.tasks import TASKS
 
 REPO = Path(__file__).resolve().parents[2]
 

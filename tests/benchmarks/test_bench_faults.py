@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 import torch as th
 
-from benchmarks import store
 from benchmarks.__main__ import main
+from benchmarks.harness import store
 
 RUN = ["run", "--suite", "quick", "--profile", "test", "--algorithm", "sac"]
 NO_CUDA = "cuda" if not th.cuda.is_available() else f"cuda:{th.cuda.device_count()}"
@@ -41,7 +41,7 @@ def test_bad_cli_values_exit_2_with_one_line(
 
 
 def test_throughput_cli_checks_its_device_too(capsys: pytest.CaptureFixture, tmp_path: Path) -> None:
-    from benchmarks.throughput import main as throughput_main
+    from benchmarks.studies.throughput import main as throughput_main
 
     with pytest.raises(SystemExit) as exit_info:
         throughput_main(["--device", "bogus", "--results-dir", str(tmp_path)])
@@ -59,7 +59,7 @@ def test_missing_cuda_is_refused_from_the_command_line_without_a_traceback(
 
 PARENT = """
 import sys, time
-from benchmarks.runners import worker_pool
+from benchmarks.harness.runners import worker_pool
 pool = worker_pool(2)
 futures = [pool.submit(time.sleep, 300) for _ in range(2)]
 print("submitted", flush=True)
@@ -144,7 +144,7 @@ def test_a_corrupt_line_is_reported_with_the_job_and_the_line(results_dir: Path)
 def test_throughput_cli_refuses_a_baseline_that_is_not_a_checkout(
     capsys: pytest.CaptureFixture, tmp_path: Path
 ):
-    from benchmarks.throughput import main as throughput_main
+    from benchmarks.studies.throughput import main as throughput_main
 
     with pytest.raises(SystemExit) as exit_info:
         throughput_main(["--baseline", str(tmp_path), "--results-dir", str(tmp_path)])

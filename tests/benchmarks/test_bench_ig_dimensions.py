@@ -8,7 +8,7 @@ import numpy as np
 import torch as th
 
 from aif_core import Objective
-from benchmarks.ig_dimensions import gain_by_dimensions, main, rank_correlation
+from benchmarks.studies.ig_dimensions import gain_by_dimensions, main, rank_correlation
 
 
 def test_rank_correlation_matches_the_closed_form() -> None:

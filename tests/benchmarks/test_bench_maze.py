@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from benchmarks.maze import MazeCoverage
-from benchmarks.task_envs import U_MAZE
+from benchmarks.suites.maze import MazeCoverage
+from benchmarks.suites.task_envs import U_MAZE
 
 
 def u_maze() -> MazeCoverage:

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import store
 from benchmarks.__main__ import run_jobs
-from benchmarks.suites import SUITES
+from benchmarks.harness import store
+from benchmarks.suites.registry import SUITES
 
 
 @pytest.fixture

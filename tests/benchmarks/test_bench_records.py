@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 from gymnasium import spaces
 
-from benchmarks import store
-from benchmarks.jobs import Job, run_job
-from benchmarks.profiles import PROFILES
-from benchmarks.recording import CoverageGrid
+from benchmarks.harness import store
+from benchmarks.harness.jobs import Job, run_job
+from benchmarks.harness.recording import CoverageGrid
+from benchmarks.suites.profiles import PROFILES
 
 JOB_FIELDS = {"suite": str, "task": str, "algorithm": str, "seed": int, "profile": str}
 EPISODE_FIELDS = {
@@ -92,7 +92,7 @@ def test_truncated_last_line_is_dropped(tmp_path: Path) -> None:
 def test_commit_info_is_dirty_for_code_changes_but_not_for_result_files(tmp_path, monkeypatch):
     import subprocess
 
-    from benchmarks import machine
+    from benchmarks.harness import machine
 
     def git(*args):
         subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)

@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks import store
 from benchmarks.__main__ import main
-from benchmarks.report import _panels, grid_curve, summarise_seed
-from benchmarks.stats import interval, mean_std
-from benchmarks.store import JobRecords
+from benchmarks.harness import store
+from benchmarks.harness.store import JobRecords
+from benchmarks.reports.report import _panels, grid_curve, summarise_seed
+from benchmarks.reports.stats import interval, mean_std
 
 # (algorithm, seed) -> per-episode (return, success); 1-based episodes.
 SYNTHETIC = {
@@ -168,7 +168,7 @@ def test_report_of_a_task_without_finished_jobs(results_dir: Path) -> None:
 
 
 def test_the_header_names_the_commit_of_every_job() -> None:
-    from benchmarks.report import _commit_text
+    from benchmarks.reports.report import _commit_text
 
     def start(task, algorithm, seed, sha, dirty=False):
         return dict(task=task, algorithm=algorithm, seed=seed, commit=dict(commit=sha, dirty=dirty))

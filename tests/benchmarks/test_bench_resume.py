@@ -10,9 +10,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from benchmarks import store
 from benchmarks.__main__ import main
-from benchmarks.jobs import Job, run_job
+from benchmarks.harness import store
+from benchmarks.harness.jobs import Job, run_job
 
 ARGS = (
     "run",

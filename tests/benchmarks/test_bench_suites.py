@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from benchmarks.__main__ import main
-from benchmarks.profiles import PROFILES
-from benchmarks.suites import SUITES
+from benchmarks.suites.profiles import PROFILES
+from benchmarks.suites.registry import SUITES
 
 
 def test_help_lists_the_new_suites(run_bench: Callable) -> None:
@@ -75,7 +75,7 @@ def test_bad_names_exit_2(
 def test_progress_bars_only_on_a_terminal(monkeypatch: pytest.MonkeyPatch) -> None:
     import sys
 
-    from benchmarks import progress
+    from benchmarks.harness import progress
 
     monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
     assert progress.wanted(quiet=False) and not progress.wanted(quiet=True)
@@ -85,8 +85,8 @@ def test_progress_bars_only_on_a_terminal(monkeypatch: pytest.MonkeyPatch) -> No
 
 @pytest.mark.parametrize("profile", ["cpu", "thesis"])
 def test_every_agent_of_every_suite_builds(profile: str) -> None:
-    from benchmarks.algorithms import ALGORITHMS
-    from benchmarks.tasks import TASKS, make_env
+    from benchmarks.suites.algorithms import ALGORITHMS
+    from benchmarks.suites.tasks import TASKS, make_env
 
     prof = PROFILES[profile]
     for suite in SUITES.values():

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks import store
-from benchmarks.jobs import Job, run_job
+from benchmarks.harness import store
+from benchmarks.harness.jobs import Job, run_job
 
 
 def run(results_dir: Path, suite: str, task: str, algorithm: str) -> tuple[dict, list[dict]]:
@@ -42,7 +42,7 @@ def test_ant_maze_observes_torso_position_first() -> None:
     """29 values as in the thesis: the torso (x, y) that the coverage counts, then the ant's own 27."""
     import gymnasium as gym
 
-    from benchmarks.task_envs import ANT_MAZE_ID, register_task_envs
+    from benchmarks.suites.task_envs import ANT_MAZE_ID, register_task_envs
 
     register_task_envs()
     env = gym.make(ANT_MAZE_ID, episode_steps=8, action_repeat=4)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch as th
 
-from benchmarks.throughput import PlannerConfig, build_planner, planner_flops
+from benchmarks.studies.throughput import PlannerConfig, build_planner, planner_flops
 
 TINY = PlannerConfig(state_dim=2, action_dim=1, ensemble_size=2, hidden=(8,), reward_hidden=(4,),
                      n_candidates=8, top_k=2, horizon=2, n_iterations=1)  # fmt: skip
@@ -63,7 +63,7 @@ def one_thread(threads):
 
 
 def test_decision_times_compare_eager_and_compiled_plans_of_a_benchmark_agent(one_thread) -> None:
-    from benchmarks.throughput import decision_times
+    from benchmarks.studies.throughput import decision_times
 
     result = decision_times("aif", "mountain_car", profile="test", plans=2)
     assert result["fallback_reason"] is None
@@ -77,7 +77,7 @@ def test_decision_times_compare_eager_and_compiled_plans_of_a_benchmark_agent(on
 
 
 def test_decision_parts_split_an_aif_decision_into_particles_reward_and_probe(one_thread) -> None:
-    from benchmarks.throughput import decision_parts
+    from benchmarks.studies.throughput import decision_parts
 
     # The cpu profile's sizes: at the test profile's a plan takes about a millisecond, within the noise.
     result = decision_parts("aif", "half_cheetah_run", profile="cpu", plans=3)
@@ -90,7 +90,9 @@ def test_decision_parts_split_an_aif_decision_into_particles_reward_and_probe(on
 
 
 def test_baseline_times_run_both_checkouts_in_workers_and_report_the_speedups() -> None:
-    from benchmarks.throughput import REPO, baseline_lines, baseline_times
+    from benchmarks.harness.runners import REPO
+    from benchmarks.studies.throughput import baseline_times
+    from benchmarks.studies.throughput_report import baseline_lines
 
     # This checkout as its own baseline: its workers build the same agent and plan as this process does.
     result = baseline_times("aif", "mountain_car", REPO, profile="test", plans=2)

@@ -9,8 +9,8 @@ import sys
 import pytest
 import yaml
 
-from benchmarks.profiles import PROFILES
-from benchmarks.tasks import TASKS
+from benchmarks.suites.profiles import PROFILES
+from benchmarks.suites.tasks import TASKS
 from sb3_aif.zoo import HYPERPARAMS_DIR, ZOO_ALGOS, register_algos, with_default_conf
 
 #: (Zoo algorithm, env id) -> (benchmark family, task) whose cpu-profile settings the YAML entry holds.
@@ -45,7 +45,8 @@ def test_yaml_holds_the_benchmarks_cpu_profile(algo, env_id):
     expected_env = {"episode_steps": settings.episode_steps, "action_repeat": settings.action_repeat}
     assert entry.pop("env_kwargs") == {**expected_env, **settings.env_kwargs}
     entry["policy_kwargs"] = eval(entry["policy_kwargs"])  # the Zoo evals this string the same way
-    if TASKS[task].max_reward is not None:  # benchmarks.algorithms sets FEEF's preference from the task
+    # benchmarks.suites.algorithms sets FEEF's preference from the task
+    if TASKS[task].max_reward is not None:
         assert entry.pop("preferred_reward") == TASKS[task].max_reward
     assert entry == profile.algorithm_kwargs(family, task)
 

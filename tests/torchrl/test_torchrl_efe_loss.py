@@ -15,7 +15,7 @@ from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, TanhN
 from aif_core import Objective, fit_ensemble, imagine_step  # noqa: E402
 from torchrl_aif import EFELoss  # noqa: E402
 
-SPEC = Bounded(-2.0, 2.0, (1,))
+ACTION_SPEC = Bounded(-2.0, 2.0, (1,))
 
 
 def _actor(state_dim=3, stochastic=True):
@@ -27,7 +27,7 @@ def _actor(state_dim=3, stochastic=True):
     actor = ProbabilisticActor(
         module,
         in_keys=["loc", "scale"],
-        spec=SPEC,
+        spec=ACTION_SPEC,
         distribution_class=TanhNormal,
         distribution_kwargs={"low": -2.0, "high": 2.0},
     )
@@ -40,14 +40,14 @@ def _obs(*batch_size, state_dim=3):
 
 class TestEFELoss:
     def test_default_keys(self, make_world_model):
-        loss = EFELoss(_actor()[0], make_world_model(action_spec=SPEC), horizon=3)
+        loss = EFELoss(_actor()[0], make_world_model(action_spec=ACTION_SPEC), horizon=3)
         assert loss.tensor_keys.observation == "observation"
         assert loss.tensor_keys.action == "action"
         assert loss.in_keys == ["observation"]
         assert loss.out_keys == ["loss_actor", "extrinsic_value", "epistemic_value"]
 
     def test_set_keys(self, make_world_model):
-        loss = EFELoss(_actor()[0], make_world_model(action_spec=SPEC), horizon=3)
+        loss = EFELoss(_actor()[0], make_world_model(action_spec=ACTION_SPEC), horizon=3)
         loss.set_keys(action="act")
         assert loss.tensor_keys.action == "act"
         loss.set_keys(observation="obs")
@@ -58,7 +58,7 @@ class TestEFELoss:
     @pytest.mark.parametrize("stochastic", [True, False])
     @pytest.mark.parametrize("objective", ["feef", "efe", "reward", "variance", "info"])
     def test_loss_actor_grads_only_actor(self, make_world_model, stochastic, objective):
-        wm = make_world_model(action_spec=SPEC)
+        wm = make_world_model(action_spec=ACTION_SPEC)
         actor, net = _actor(stochastic=stochastic)
         loss = EFELoss(actor, wm, objective=objective, horizon=4, n_particles=2)
         out = loss(_obs(8))
@@ -71,7 +71,7 @@ class TestEFELoss:
         assert all(isinstance(p, th.nn.Parameter) and p.requires_grad for p in wm.parameters())
 
     def test_matches_core_imagine_step(self, make_world_model):
-        wm = make_world_model(action_spec=SPEC)
+        wm = make_world_model(action_spec=ACTION_SPEC)
         actor, net = _actor(stochastic=False)
         objective = Objective("feef", info_weight=0.5)
         loss = EFELoss(actor, wm, objective=objective, horizon=3)
@@ -90,7 +90,7 @@ class TestEFELoss:
         th.testing.assert_close(out["loss_actor"], -objective.combine(ext, epi).mean())
 
     def test_kwargs_equal_tensordict_call(self, make_world_model):
-        loss = EFELoss(_actor()[0], make_world_model(action_spec=SPEC), horizon=3)
+        loss = EFELoss(_actor()[0], make_world_model(action_spec=ACTION_SPEC), horizon=3)
         td = _obs(8)
         th.manual_seed(9)
         out = loss(td)
@@ -100,7 +100,7 @@ class TestEFELoss:
             th.testing.assert_close(value, out[key])
 
     def test_ndim_batch_equals_flat(self, make_world_model):
-        loss = EFELoss(_actor()[0], make_world_model(action_spec=SPEC), horizon=3)
+        loss = EFELoss(_actor()[0], make_world_model(action_spec=ACTION_SPEC), horizon=3)
         td = _obs(2, 4)
         th.manual_seed(6)
         out_nd = loss(td)
@@ -111,7 +111,7 @@ class TestEFELoss:
 
     def test_parameters_are_the_actors_only(self, make_world_model):
         # TorchRL's idiom Adam(loss.parameters()) must never hand the optimiser the frozen world model.
-        wm = make_world_model(action_spec=SPEC)
+        wm = make_world_model(action_spec=ACTION_SPEC)
         actor, _ = _actor()
         loss = EFELoss(actor, wm, horizon=3)
         assert {id(p) for p in loss.parameters()} == {id(p) for p in actor.parameters()}
@@ -131,14 +131,14 @@ class TestEFELoss:
 
         from torchrl_aif import EnsembleModelLoss
 
-        wm = make_world_model(action_spec=SPEC)
+        wm = make_world_model(action_spec=ACTION_SPEC)
         with pytest.raises(NotImplementedError, match="horizon.*SACLoss"):
             EFELoss(_actor()[0], wm, horizon=3).make_value_estimator(ValueEstimators.TD0)
         with pytest.raises(NotImplementedError, match="no value estimator"):
             EnsembleModelLoss(wm).make_value_estimator()
 
     def test_state_dict_round_trip(self, make_world_model):
-        wm = make_world_model(action_spec=SPEC)
+        wm = make_world_model(action_spec=ACTION_SPEC)
         loss = EFELoss(_actor()[0], wm, horizon=3)
         other = EFELoss(_actor()[0], wm, horizon=3)  # the state dict is the actor's: same world model
         other.load_state_dict(loss.state_dict())
@@ -152,16 +152,19 @@ class TestEFELoss:
 
     def test_errors(self, make_world_model):
         with pytest.raises(ValueError, match="random"):
-            EFELoss(_actor()[0], make_world_model(action_spec=SPEC), objective="random")
+            EFELoss(_actor()[0], make_world_model(action_spec=ACTION_SPEC), objective="random")
         with pytest.raises(ValueError, match="horizon"):
-            EFELoss(_actor()[0], make_world_model(action_spec=SPEC), horizon=0)
+            EFELoss(_actor()[0], make_world_model(action_spec=ACTION_SPEC), horizon=0)
 
     def test_actor_learns_on_imagined_rollouts(self, make_world_model):
         # A learned model of a known system (s' = s + 0.25 a on both coordinates, reward -|s|^2): the actor
         # trained by EFELoss must lower its expected free energy and raise its imagined return.
         state_dim = 2
         wm = make_world_model(
-            state_dim=state_dim, action_spec=SPEC, hidden=(32,), reward=lambda s, a, s2: -s.square().sum(-1)
+            state_dim=state_dim,
+            action_spec=ACTION_SPEC,
+            hidden=(32,),
+            reward=lambda s, a, s2: -s.square().sum(-1),
         )
         states = 2 * th.randn(1024, state_dim)
         actions = 2 * th.rand(1024, 1) - 1  # core units

@@ -1,4 +1,4 @@
-# AIF in the RL Baselines3 Zoo's format: the benchmarks' cpu profile (benchmarks/profiles.py; a test keeps
+# AIF in the RL Baselines3 Zoo's format: the benchmarks' cpu profile (benchmarks/suites/profiles.py; a test keeps
 # the two equal). n_timesteps = the cpu profile's budget (episodes x decisions per episode).
 # python -m sb3_aif.zoo.train --algo aif --env sb3_aif/SparseMountainCar-v0
 

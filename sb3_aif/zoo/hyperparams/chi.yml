@@ -1,4 +1,4 @@
-# CHI in the RL Baselines3 Zoo's format: the benchmarks' cpu profile (benchmarks/profiles.py; a test keeps
+# CHI in the RL Baselines3 Zoo's format: the benchmarks' cpu profile (benchmarks/suites/profiles.py; a test keeps
 # the two equal). SAC's own arguments keep SB3's defaults unless listed.
 # python -m sb3_aif.zoo.train --algo chi --env sb3_aif/PointMassWall-v0
 

@@ -1,4 +1,5 @@
-"""Where Ant Maze's information gain comes from, claim 5's diagnostic: ``python -m benchmarks.ig_dimensions``.
+"""Where Ant Maze's information gain comes from, claim 5's diagnostic: ``python -m
+benchmarks.studies.ig_dimensions``.
 
 Claim 5 did not hold in the cpu-profile rerun: the reward-free agent (``aif-info``) covered less of the
 maze than random actions, although the chosen plans' gain moved as the floor intends. This experiment asks
@@ -29,11 +30,11 @@ import numpy as np
 import torch as th
 
 from aif_core import Objective, fit_ensemble, score_sequences
-from benchmarks.machine import commit_info, machine_info
-from benchmarks.store import now, write_report
+from benchmarks.harness.machine import commit_info, machine_info
+from benchmarks.harness.store import now, write_report
 
-RESULTS = Path(__file__).resolve().parent / "results" / "ch3" / "cpu" / "ant_maze"
-XY = slice(0, 2)  # the torso's (x, y) lead the observation (benchmarks/task_envs.py)
+RESULTS = Path(__file__).resolve().parents[1] / "results" / "ch3" / "cpu" / "ant_maze"
+XY = slice(0, 2)  # the torso's (x, y) lead the observation (benchmarks/suites/task_envs.py)
 
 
 def random_transitions(env: Any, n_episodes: int, seed: int) -> list[tuple[th.Tensor, th.Tensor, th.Tensor]]:
@@ -105,9 +106,9 @@ def candidate_preferences(policy: Any, start: th.Tensor, n_candidates: int, seed
 def run(n_episodes: int = 25, n_holdout: int = 5, n_candidates: int = 500, seed: int = 100,
         profile: str = "cpu") -> dict[str, Any]:  # fmt: skip
     """The experiment of the module docstring on one seed; returns its figures."""
-    from benchmarks.algorithms import ALGORITHMS
-    from benchmarks.profiles import PROFILES
-    from benchmarks.tasks import TASKS, make_env
+    from benchmarks.suites.algorithms import ALGORITHMS
+    from benchmarks.suites.profiles import PROFILES
+    from benchmarks.suites.tasks import TASKS, make_env
 
     prof, spec, algo = PROFILES[profile], TASKS["ant_maze"], ALGORITHMS["aif-info"]
     env = make_env(spec, prof.settings("ant_maze"))
@@ -156,7 +157,7 @@ def markdown(result: dict[str, Any]) -> str:
     lines = [
         "# Ant Maze: which dimensions the information gain comes from",
         "",
-        f"`python -m benchmarks.ig_dimensions`, profile {s['profile']}, seeds the benchmark does not "
+        f"`python -m benchmarks.studies.ig_dimensions`, profile {s['profile']}, seeds the benchmark does not "
         f"report, commit {commit['commit'][:7]}{' (dirty)' if commit['dirty'] else ''}, finished "
         f"{result['finished_at']}. The `aif-info` agent's ensemble ({s['n_members']} members, variance "
         f"floor {s['ig_variance_floor']}) fitted as its jobs fit it on {runs[0]['fit']['n_transitions']} "
@@ -188,7 +189,7 @@ def markdown(result: dict[str, Any]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m benchmarks.ig_dimensions", description=__doc__.split("\n")[0]
+        prog="python -m benchmarks.studies.ig_dimensions", description=__doc__.split("\n")[0]
     )
     parser.add_argument("--episodes", type=int, default=25, help="random episodes the ensemble is fitted on")
     parser.add_argument("--holdout-episodes", type=int, default=5, help="random episodes of familiar inputs")

@@ -1,4 +1,4 @@
-"""Tasks: which environment a job runs and how every agent's copy of it is built (SPEC §5)."""
+"""Tasks: which environment a job runs and how every agent's copy of it is built (thesis §3.4.7, §6.2.5)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from typing import Any
 import gymnasium as gym
 from stable_baselines3.common.monitor import Monitor
 
-from benchmarks.profiles import TaskSettings
+from benchmarks.suites.profiles import TaskSettings
 
 
 @dataclass(frozen=True)
@@ -25,7 +25,7 @@ class TaskSpec:
         up to ``repeat`` per decision); False where reaching it ends the episode (Mountain Car).
     :param coverage_dims: observation dimensions of the state-coverage grid (thesis Fig. 3.3), or None.
     :param coverage_bins: cells per coverage dimension.
-    :param maze_coverage: record the share of the maze's free cells visited (:mod:`benchmarks.maze`).
+    :param maze_coverage: record the share of the maze's free cells visited (:mod:`benchmarks.suites.maze`).
     :param env_kwargs: further arguments of the env factory.
     """
 
@@ -76,7 +76,7 @@ def make_env(task: TaskSpec, settings: TaskSettings) -> gym.Env:
     Every algorithm of a job gets its env from here, so all see the same wrappers.
     """
     import sb3_aif  # noqa: F401  (registers the sb3_aif/... ids)
-    from benchmarks.task_envs import register_task_envs
+    from benchmarks.suites.task_envs import register_task_envs
 
     register_task_envs()
     env = gym.make(

@@ -4,8 +4,8 @@ Resuming: a job whose file ends with a ``done`` record is skipped. A job without
 SB3 cannot resume an agent mid-episode exactly (optimiser, replay buffer, RNG and env state), so such a job
 is restarted from scratch after its partial file is moved aside (``seed0.jsonl.partial-1``, ...): a
 finished result is never duplicated or overwritten, and a killed run loses the job's progress but no
-record already written. A job runs under a lock (:func:`benchmarks.store.job_lock`): a second ``run`` over
-the same results tree reports it as failed (busy) instead of restarting it under the first one's feet.
+record already written. A job runs under a lock (:func:`benchmarks.harness.store.job_lock`): a second ``run``
+over the same results tree reports it as failed (busy) instead of restarting it under the first one's feet.
 """
 
 from __future__ import annotations
@@ -17,14 +17,14 @@ from pathlib import Path
 
 import torch as th
 
-from benchmarks import store
-from benchmarks.algorithms import ALGORITHMS
-from benchmarks.machine import commit_info, machine_info
-from benchmarks.maze import MazeCoverage
-from benchmarks.profiles import PROFILES
-from benchmarks.progress import episode_bar
-from benchmarks.recording import CoverageGrid, EpisodeRecorder, RecorderCallback, jsonable
-from benchmarks.tasks import TASKS, make_env
+from benchmarks.harness import store
+from benchmarks.harness.machine import commit_info, machine_info
+from benchmarks.harness.progress import episode_bar
+from benchmarks.harness.recording import CoverageGrid, EpisodeRecorder, RecorderCallback, jsonable
+from benchmarks.suites.algorithms import ALGORITHMS
+from benchmarks.suites.maze import MazeCoverage
+from benchmarks.suites.profiles import PROFILES
+from benchmarks.suites.tasks import TASKS, make_env
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,8 @@
 """A benchmark agent's planning policy, built as its jobs build it, and the time of one of its plans; also
-the workers that time an agent's plans in a checkout of this project (``python -m benchmarks.throughput
---baseline PATH``), so that a speedup over an earlier commit is measured in one run, plan by plan, each
-side in a fresh process of its own (a process that has run other planners, as the harness has, plans
-measurably slower than a fresh one).
+the workers that time an agent's plans in a checkout of this project (``python -m
+benchmarks.studies.throughput --baseline PATH``), so that a speedup over an earlier commit is measured in
+one run, plan by plan, each side in a fresh process of its own (a process that has run other planners, as
+the harness has, plans measurably slower than a fresh one).
 
 A worker runs this file as a script with its checkout first on the path, so it imports that checkout's
 ``benchmarks`` and libraries: eager, it needs only their ``ALGORITHMS``, ``PROFILES``, ``TASKS``,
@@ -12,6 +12,8 @@ A worker runs this file as a script with its checkout first on the path, so it i
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import os
 import subprocess
 import sys
@@ -25,9 +27,12 @@ import torch as th
 def benchmark_agent(algorithm: str, task: str, profile: str, device: str) -> tuple[Any, th.Tensor, Any]:
     """The planning policy of a benchmark agent (untrained, built as its jobs build it), a start observation
     and the env (to close)."""
-    from benchmarks.algorithms import ALGORITHMS
-    from benchmarks.profiles import PROFILES
-    from benchmarks.tasks import TASKS, make_env
+    # A baseline checkout may predate the harness' subpackages, where these modules sat in ``benchmarks``.
+    layout = "benchmarks.suites" if importlib.util.find_spec("benchmarks.suites") else "benchmarks"
+    ALGORITHMS = importlib.import_module(f"{layout}.algorithms").ALGORITHMS
+    PROFILES = importlib.import_module(f"{layout}.profiles").PROFILES
+    tasks = importlib.import_module(f"{layout}.tasks")
+    TASKS, make_env = tasks.TASKS, tasks.make_env
 
     prof, spec, algo = PROFILES[profile], TASKS[task], ALGORITHMS[algorithm]
     env = make_env(spec, prof.settings(task))

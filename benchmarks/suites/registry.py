@@ -1,11 +1,11 @@
-"""Suites: named sets of tasks x algorithms x seeds (SPEC §5-6)."""
+"""Suites: named sets of tasks x algorithms x seeds (thesis §3.4.7, §3.5, §6.2.5)."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
-from benchmarks.jobs import Job
+from benchmarks.harness.jobs import Job
 
 
 @dataclass(frozen=True)
@@ -14,14 +14,16 @@ class Suite:
 
     :param name: registry key, also the top results folder.
     :param description: one line for ``--help``.
-    :param tasks: task names (keys of :data:`benchmarks.tasks.TASKS`).
-    :param algorithms: algorithm names (keys of :data:`benchmarks.algorithms.ALGORITHMS`): all of the suite.
+    :param tasks: task names (keys of :data:`benchmarks.suites.tasks.TASKS`).
+    :param algorithms: algorithm names (keys of :data:`benchmarks.suites.algorithms.ALGORITHMS`): all of the
+        suite.
     :param seeds: seeds of every (task, algorithm) pair.
     :param default_profile: profile used when none is given.
     :param task_algorithms: task -> the algorithms that run on it, where not all of ``algorithms`` do.
     :param kind: ``"jobs"`` (one results file per task x algorithm x seed), ``"throughput"`` (the
-        measurements of :mod:`benchmarks.throughput_suite`, one results file per profile) or ``"batched"``
-        (:mod:`benchmarks.ch4`: all agents as one tensor program, one ``results.json`` per profile).
+        measurements of :mod:`benchmarks.studies.throughput_suite`, one results file per profile) or
+        ``"batched"`` (:mod:`benchmarks.suites.ch4`: all agents as one tensor program, one
+        ``results.json`` per profile).
     """
 
     name: str
@@ -61,7 +63,7 @@ SUITES: dict[str, Suite] = {
     for s in (
         Suite(
             "quick",
-            "AIF (FEEF) vs SAC on the sparse Mountain Car, a CPU-sized smoke benchmark (claim 1, SPEC §6)",
+            "AIF (FEEF) vs SAC on the sparse Mountain Car, a CPU-sized smoke benchmark (claim 1, §3.5)",
             tasks=("mountain_car",),
             algorithms=("aif", "sac"),
             seeds=(0, 1, 2, 3, 4),  # 5: a job costs minutes, and 3 seeds give 10 bootstrap resamples

@@ -1,5 +1,5 @@
 """Benchmark-only environments built from third-party suites, with the ``episode_steps`` /
-``action_repeat`` factory signature of the ``sb3_aif/...`` tasks (SPEC §5).
+``action_repeat`` factory signature of the ``sb3_aif/...`` tasks (thesis §3.4.7, §6.2.5).
 
 - ``benchmarks/CupCatch-v0``: dm_control ``ball_in_cup`` / ``catch`` through shimmy, the Dict observation
   (position, velocity) flattened to 8 float32 values and the action space float32 (dm_control's are
@@ -10,7 +10,7 @@
   height, orientation, joint angles and all velocities), 29 values as in the thesis (S in R^29, §3.4.7):
   without x, y its model could not tell where in the maze it is, so information gain could not drive maze
   exploration. It gets no reward, always starts in the same cell, and ``info["torso_xy"]`` carries the
-  torso position for the maze coverage (:mod:`benchmarks.maze`). It is an env of its own that holds the
+  torso position for the maze coverage (:mod:`benchmarks.suites.maze`). It is an env of its own that holds the
   maze env, not a wrapper of it: the maze env is goal-conditioned (``compute_reward``), this task is not,
   and checkers (SB3's ``check_env``) read the innermost env to decide which kind they check.
 """
@@ -114,7 +114,8 @@ class RewardFreeAntMaze(gym.Env):
 
     @property
     def maze(self) -> Any:
-        """gymnasium-robotics' ``Maze`` (cells and scaling), read by :class:`benchmarks.maze.MazeCoverage`."""
+        """gymnasium-robotics' ``Maze`` (cells and scaling), read by
+        :class:`benchmarks.suites.maze.MazeCoverage`."""
         return self.maze_env.get_wrapper_attr("maze")
 
     @staticmethod

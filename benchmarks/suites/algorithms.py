@@ -3,7 +3,7 @@
 An algorithm is a *variant* (``aif`` = AIF scoring FEEF) of a *family* whose sizes the profile sets
 (``aif``, ``sac``). Builders return an SB3 ``BaseAlgorithm``; the job runner only calls
 ``learn(total_timesteps, callback, log_interval)``. A non-SB3 agent (``torchrl_aif``) plugs in with an
-adapter object exposing the same ``learn`` and feeding :class:`benchmarks.recording.EpisodeRecorder`.
+adapter object exposing the same ``learn`` and feeding :class:`benchmarks.harness.recording.EpisodeRecorder`.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Any
 import gymnasium as gym
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from benchmarks.tasks import TaskSpec
+from benchmarks.suites.tasks import TaskSpec
 
 #: ``build(env, task, kwargs, seed, device) -> model``.
 Builder = Callable[[gym.Env, TaskSpec, dict[str, Any], int, str], BaseAlgorithm]

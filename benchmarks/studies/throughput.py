@@ -1,5 +1,5 @@
 """Throughput: how close the planner comes to the machine's matmul peak, and what share of an acting step
-is planning (``python -m benchmarks.throughput``; later the ``throughput`` suite).
+is planning (``python -m benchmarks.studies.throughput``; later the ``throughput`` suite).
 
 Five measurements in one run, written to ``results/throughput.{json,md}``:
 
@@ -55,12 +55,17 @@ from aif_core import (
     check_matmul_dtype,
     score_sequences,
 )
-from benchmarks.agent_timing import CheckoutPlans, benchmark_agent, plan_seconds
-from benchmarks.machine import commit_info, device_problem, machine_info
-from benchmarks.runners import REPO
-from benchmarks.store import now, write_report
+from benchmarks.harness.machine import (
+    commit_info,
+    device_problem,
+    machine_info,
+)
+from benchmarks.harness.runners import REPO
+from benchmarks.harness.store import now, write_report
+from benchmarks.studies.agent_timing import CheckoutPlans, benchmark_agent, plan_seconds
+from benchmarks.studies.throughput_report import PEAK_TARGET, markdown
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = Path(__file__).resolve().parents[1] / "results"
 
 
 @dataclass(frozen=True)
@@ -420,8 +425,8 @@ def aif_acting(
     device: str = "cpu",
 ) -> dict[str, Any]:
     """Planning share of AIF's acting steps on Half-Cheetah run (one random episode, then planned ones)."""
-    from benchmarks.profiles import TaskSettings
-    from benchmarks.tasks import TASKS, make_env
+    from benchmarks.suites.profiles import TaskSettings
+    from benchmarks.suites.tasks import TASKS, make_env
     from sb3_aif import AIF
 
     settings = TaskSettings(episode_steps, action_repeat, episodes + 1)
@@ -466,8 +471,8 @@ def sac_steps_per_second(
     """SB3 SAC (defaults: learning_starts 100, one gradient step per env step) on Half-Cheetah run."""
     from stable_baselines3 import SAC
 
-    from benchmarks.profiles import TaskSettings
-    from benchmarks.tasks import TASKS, make_env
+    from benchmarks.suites.profiles import TaskSettings
+    from benchmarks.suites.tasks import TASKS, make_env
 
     env = make_env(TASKS["half_cheetah_run"], TaskSettings(episode_steps, action_repeat, 1))
     model = SAC("MlpPolicy", env, seed=0, device="cpu")
@@ -485,161 +490,9 @@ def sac_steps_per_second(
     return dict(training_steps=trained, steps_per_s=trained / (time.perf_counter() - marks["start"]))
 
 
-#: Targets of the issue: planner FLOP/s against peak, planning share of an acting step.
-PEAK_TARGET, SHARE_TARGET = 0.70, 0.90
-
-
-def _commit(info: dict[str, Any] | None) -> str:
-    if info is None:
-        return "unknown (no git)"
-    return f"`{info['commit'][:12]}`" + (" (uncommitted changes)" if info["dirty"] else "")
-
-
-def _machine(m: dict[str, Any]) -> str:
-    return (
-        f"{m['platform']}, {m['processor']}, {m['cpu_count']} CPUs, Python {m['python']}, "
-        f"torch {m['torch']}, GPU: {m['gpu'] or 'none'}"
-    )
-
-
-def baseline_lines(decisions: dict[str, Any]) -> list[str]:
-    """The report's lines on the decisions against a baseline checkout (none without one)."""
-    if "baseline" not in decisions:
-        return []
-    base = decisions["baseline"]
-    lines = [
-        "",
-        f"Against {_commit(base['commit'])} (the same agents in that checkout and in this one, each in a "
-        f"fresh worker process on 1 thread, median of {base['agents'][0]['plans']} plans interleaved one by "
-        "one; target: compiled >= 2x the baseline's eager plans):",
-        "",
-        "| agent | task | baseline eager ms / plan | eager ms / plan | speedup | compiled ms / plan | "
-        "speedup |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    lines += [
-        f"| {d['algorithm']} | {d['task']} | {d['baseline_ms']:.1f} | {d['eager_ms']:.1f} | "
-        f"{d['eager_vs_baseline']:.2f} | {d['compiled_ms']:.1f} | {d['compiled_vs_baseline']:.2f} |"
-        for d in base["agents"]
-    ]
-    return lines
-
-
-def markdown(result: dict[str, Any]) -> str:
-    """The results as a short markdown page."""
-    act, sac = result["acting"], result["sac"]
-    c, a = next(iter(result["runs"][0]["planners"].values()))["config"], act["config"]
-    lines = [
-        "# Throughput",
-        "",
-        f"- date: {result['date']}; commit: {_commit(result['commit'])}",
-        f"- machine: {_machine(result['machine'])}",
-        f"- device: {result['device']}; load average (1, 5, 15 min) before the run: {result['load_average']}",
-        "",
-        "| torch threads | peak fp32 matmul (best) | planner | planner (median call) | planner / best peak | "
-        "planner / peak around each call, median (target >= 70%) |",
-        "|---|---|---|---|---|---|",
-    ]
-    for run in result["runs"]:
-        peak = run["peak"]
-        for label, plan in run["planners"].items():
-            calls = ", ".join(f"{100 * x:.0f}%" for x in plan["share_per_call"])
-            lines.append(
-                f"| {run['threads']} | {peak['flops'] / 1e9:.1f} GFLOP/s | {label} | "
-                f"{plan['flops_median'] / 1e9:.1f} GFLOP/s "
-                f"({plan['median_s']:.1f} s per plan, {plan['matmul_flops_per_plan'] / 1e9:.0f} GFLOP; "
-                f"warm-up {plan['warmup_s']:.0f} s) | "
-                f"{100 * plan['flops_median'] / peak['flops']:.0f}% "
-                f"(best call {100 * plan['flops_best'] / peak['flops']:.0f}%) | "
-                f"{100 * plan['share_median']:.0f}% (calls: {calls}) |"
-            )
-    bf16 = [
-        f"{r['peak_bfloat16']['flops'] / 1e9:.0f} GFLOP/s at {r['threads']} thread(s)" for r in result["runs"]
-    ]
-    lines += [
-        "",
-        "The bfloat16 form counts the same FLOPs against the fp32 peak, as the target is stated; the peak of "
-        f"bfloat16 matmuls (th.mm of 2048^2) is {', '.join(bf16)}.",
-    ]
-    decisions = result["decisions"]
-    lines += [
-        "",
-        f"## Decisions at the cpu profile's sizes ({decisions['threads']} thread(s), median of "
-        f"{decisions['agents'][0]['plans']} interleaved plans each)",
-        "",
-        "| agent | task | eager ms / plan | compiled ms / plan | speedup | compile s (cold caches) | "
-        "pays off after | bfloat16 matmuls, eager: ms / plan | speedup |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for d in decisions["agents"]:
-        pays = f"{d['break_even_plans']} plans" if d["break_even_plans"] is not None else "never"
-        if d["fallback_reason"]:
-            pays += f" (fell back to eager: {d['fallback_reason']})"
-        lines.append(
-            f"| {d['algorithm']} | {d['task']} | {d['eager_ms']:.1f} | {d['compiled_ms']:.1f} | "
-            f"{d['speedup']:.2f} | {d['compile_s']:.1f} | {pays} | {d['bfloat16_ms']:.1f} | "
-            f"{d['bfloat16_speedup']:.2f} |"
-        )
-    lines += baseline_lines(decisions)
-    parts = result["decision_parts"]
-    lines += [
-        "",
-        f"## Where an AIF decision's time goes ({parts[0]['plans']} interleaved eager plans each, 1 thread)",
-        "",
-        "Differences of three variants of the agent: without its epistemic term, then also with a reward "
-        "that costs nothing (`decision_parts`).",
-        "",
-        "| task | ms / plan | each member on its own particles, and the planner | learned reward model | "
-        "probe states and information gain |",
-        "|---|---|---|---|---|",
-    ]
-    for d in parts:
-        shares = [
-            f"{d[key]:.1f} ms ({100 * d[key] / d['full_ms']:.0f}%)"
-            for key in ("particles_ms", "reward_ms", "probe_ms")
-        ]
-        lines.append(f"| {d['task']} | {d['full_ms']:.1f} | " + " | ".join(shares) + " |")
-    lines += [
-        "",
-        f"AIF acting ({act['threads']} threads): planning is {100 * act['planning_share']:.1f}% of the "
-        f"acting-step time (target >= 90%): {act['plan_ms']:.1f} ms planning of {act['step_ms']:.1f} ms per "
-        f"step over {act['acting_steps']} steps.",
-        "",
-        f"SB3 SAC ({sac['threads']} threads): {sac['steps_per_s']:.1f} training steps / s "
-        f"({sac['training_steps']} steps after learning_starts, one gradient step each).",
-        "",
-        f"Peak: th.mm of {result['runs'][0]['peak']['n']}^2 fp32, best of 10. Planner problem: state "
-        f"{c['state_dim']}, action {c['action_dim']}, ensemble {c['ensemble_size']} x {c['hidden']} SiLU, "
-        f"reward model {c['reward_hidden']} ReLU, {c['n_candidates']} candidates, top {c['top_k']}, horizon "
-        f"{c['horizon']}, {c['n_iterations']} iterations; the thesis' form draws one mixture particle per "
-        "candidate and scores the reward of (s, a), the defaults follow one member mean per member, probe "
-        "one particle per candidate for the information gain and score the reward of (s, a, s'); FEEF with "
-        "preferred_reward None (expected reward), KL information gain; untrained models.",
-        "",
-        f"Acting run: Half-Cheetah run, {act['episode_steps']} raw steps x action repeat "
-        f"{act['action_repeat']}, planner: ensemble {a['ensemble_size']} x {a['hidden']}, reward "
-        f"{a['reward_hidden']}, {a['n_candidates']}/{a['top_k']}, horizon {a['horizon']}, "
-        f"{a['n_iterations']} iterations; first episode random, then one fit (5 epochs) per episode; fits "
-        "excluded from the step times.",
-        "",
-    ]
-    for run in result["runs"]:
-        if "profile" in run:
-            lines += [
-                f"## Where a plan's time goes ({run['threads']} threads; torch.profiler, the defaults' "
-                "form eager, horizon 5, 1 iteration)",
-                "",
-                "```",
-                run["profile"],
-                "```",
-                "",
-            ]
-    return "\n".join(lines)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m benchmarks.throughput", description=__doc__.split("\n")[0]
+        prog="python -m benchmarks.studies.throughput", description=__doc__.split("\n")[0]
     )
     parser.add_argument("--device", default="cpu", help="torch device of all measurements but SAC's")
     parser.add_argument("--acting", choices=("small", "full"), default="small", help="planner of (c)")
@@ -659,9 +512,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     problem = device_problem(args.device)
     if problem is not None:
         parser.error(problem)
-    if args.baseline is not None and not (args.baseline / "benchmarks" / "algorithms.py").is_file():
+    if args.baseline is not None and not any(
+        (args.baseline / "benchmarks" / layout / "algorithms.py").is_file() for layout in ("suites", "")
+    ):
         parser.error(
-            f"--baseline {args.baseline} is not a checkout of this project (no benchmarks/algorithms.py)"
+            f"--baseline {args.baseline} is not a checkout of this project (no "
+            f"benchmarks/suites/algorithms.py)"
         )
     cores = os.cpu_count() or 1
     result: dict[str, Any] = dict(

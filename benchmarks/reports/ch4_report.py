@@ -1,6 +1,6 @@
 """Report, figures and claim verdicts of the ``ch4`` suite (thesis ch. 4), from ``results.json``.
 
-The six ch. 4 claims continue the numbering of the claims table (SPEC §6 has 1-7): claim 8 is ch. 4's
+The six ch. 4 claims continue the numbering of the claims table (ch. 3 and 6 have 1-7): claim 8 is ch. 4's
 claim 1, ..., claim 13 its claim 6. Every statistic is a mean over the suite's agents of one strategy.
 """
 
@@ -12,7 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.claims import FAILS, HOLDS, NOT_RUN, Verdict
+from benchmarks.harness.machine import describe_machine
+from benchmarks.reports.claims import FAILS, HOLDS, NOT_RUN, Verdict
 
 RESULTS_NAME, REPORT_NAME, FIGURE_NAME = "results.json", "report.md", "figures.png"
 STRATEGIES = ("efe", "instrumental", "epistemic", "random")
@@ -209,7 +210,6 @@ def plot(res: dict[str, Any], path: Path) -> None:
 
 def write_report(results_dir: Path, profile: str) -> tuple[Path, Path, str]:
     """Write ``report.md`` and ``figures.png`` in ``<results>/ch4/<profile>/``."""
-    from benchmarks.report import _machine_line
 
     out = Path(results_dir) / "ch4" / profile
     res = load(results_dir, profile)
@@ -225,7 +225,7 @@ def write_report(results_dir: Path, profile: str) -> tuple[Path, Path, str]:
         f"{', '.join(map(str, cfg['durations']))}",
         f"- settings: xi {cfg['lr']}, delta {cfg['delta']}, preference log-odds {cfg['preference']}, "
         "priors U(0, 1), argmax actions, one-step policies",
-        f"- date {res['date']}; commit {res['commit'].get('commit', '?')[:7]}; {_machine_line(m)}; "
+        f"- date {res['date']}; commit {res['commit'].get('commit', '?')[:7]}; {describe_machine(m)}; "
         f"torch threads {res['threads']}",
         f"- speed: {sp['agent_steps']} agent-steps of learning in {sp['learn_seconds']:.1f} s = "
         f"{sp['s_per_agent_step'] * 1e6:.2f} µs per agent-step; one agent in a Python loop "
@@ -251,7 +251,7 @@ def write_report(results_dir: Path, profile: str) -> tuple[Path, Path, str]:
         for v in verdicts(results_dir, profile)
     ]
     lines += ["", f"![figures]({FIGURE_NAME})", ""]
-    from benchmarks import toy_text
+    from benchmarks.suites import toy_text
 
     toy = toy_text.load(out)
     if toy:

@@ -11,7 +11,7 @@ from typing import Any
 
 import torch as th
 
-_REPO = Path(__file__).resolve().parent.parent
+_REPO = Path(__file__).resolve().parents[2]
 
 
 def machine_info() -> dict[str, Any]:
@@ -48,6 +48,22 @@ def commit_info(repo: Path | None = None) -> dict[str, Any] | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return dict(commit=sha, dirty=dirty)
+
+
+def describe_machine(machine: dict[str, Any]) -> str:
+    """One line for a report from a :func:`machine_info` record (older records may lack ``processor``)."""
+    processor = f"{machine['processor']}, " if machine.get("processor") else ""
+    return (
+        f"{machine.get('platform')}, {processor}{machine.get('cpu_count')} CPUs, "
+        f"Python {machine.get('python')}, torch {machine.get('torch')}, GPU: {machine.get('gpu') or 'none'}"
+    )
+
+
+def describe_commit(commit: dict[str, Any] | None) -> str:
+    """One line for a report from a :func:`commit_info` record."""
+    if commit is None:
+        return "unknown (no git)"
+    return f"`{commit['commit'][:12]}`" + (" (uncommitted changes)" if commit["dirty"] else " (clean)")
 
 
 def device_problem(device: str) -> str | None:

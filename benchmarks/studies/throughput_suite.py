@@ -1,6 +1,6 @@
-"""The ``throughput`` suite: :mod:`benchmarks.throughput`'s measurements, plus environment steps per second
-of AIF, CHI and SAC as the benchmark jobs build them, and TorchRL's planners when ``torchrl_aif`` offers
-``benchmarking.time_planners``.
+"""The ``throughput`` suite: :mod:`benchmarks.studies.throughput`'s measurements, plus environment steps per
+second of AIF, CHI and SAC as the benchmark jobs build them, and TorchRL's planners when ``torchrl_aif``
+offers ``benchmarking.time_planners``.
 
 Steps per second count every agent step after the first (random) episode and the wall time from there,
 model fits and gradient steps included: what a benchmark job of that profile actually achieves. Written to
@@ -18,11 +18,11 @@ from typing import Any
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
-from benchmarks.algorithms import ALGORITHMS
-from benchmarks.machine import commit_info, machine_info
-from benchmarks.profiles import PROFILES, TaskSettings
-from benchmarks.store import now, write_report
-from benchmarks.tasks import TASKS, make_env
+from benchmarks.harness.machine import commit_info, machine_info
+from benchmarks.harness.store import now, write_report
+from benchmarks.suites.algorithms import ALGORITHMS
+from benchmarks.suites.profiles import PROFILES, TaskSettings
+from benchmarks.suites.tasks import TASKS, make_env
 
 TASK = "half_cheetah_run"
 
@@ -121,7 +121,7 @@ def run_throughput(profile: str, results_dir: Path, threads: int | None = None) 
     result["torchrl_planners"] = torchrl_planners(profile)
     write_report(out, "steps", result, markdown(result))
     if profile != "test":
-        from benchmarks import throughput
+        from benchmarks.studies import throughput
 
         device = "cuda" if PROFILES[profile].device != "cpu" and th.cuda.is_available() else "cpu"
         return throughput.main(["--results-dir", str(out), "--device", device])

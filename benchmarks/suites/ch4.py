@@ -37,8 +37,8 @@ from aif_core.discrete import (
     transition_log_prior,
     update_transitions,
 )
-from benchmarks.machine import commit_info, machine_info
-from benchmarks.store import now
+from benchmarks.harness.machine import commit_info, machine_info
+from benchmarks.harness.store import now
 from sb3_aif.envs.chemotaxis import POSITIVE, RUN, gradient_observation, move, start_states
 
 
@@ -314,8 +314,8 @@ def run_suite(
 ) -> int:
     """``python -m benchmarks run --suite ch4 [--task chemotaxis toy_text toy_text:taxi ...]``: the
     chemotaxis experiments (seed 0 by default) into ``<results>/ch4/<profile>/results.json`` and the
-    toy-text comparison of :mod:`benchmarks.toy_text` (seeds 0-2) into ``toy_text-<task>.json``; returns the
-    exit status."""
+    toy-text comparison of :mod:`benchmarks.suites.toy_text` (seeds 0-2) into ``toy_text-<task>.json``;
+    returns the exit status."""
     if profile not in PROFILE_AGENTS:
         print(f"the ch4 suite has profiles {', '.join(PROFILE_AGENTS)}, not {profile!r}")
         return 2
@@ -344,7 +344,7 @@ def run_suite(
         print(f"wrote {out / 'results.json'} in {res['wall_seconds']:.1f}s", flush=True)
     toy = [p.removeprefix("toy_text:") for p in parts or ("toy_text",) if p.startswith("toy_text")]
     if toy:
-        from benchmarks.toy_text import TASKS, run_toy_text
+        from benchmarks.suites.toy_text import TASKS, run_toy_text
 
         tasks = tuple(t for t in TASKS if "toy_text" in toy or t in toy)
         run_toy_text(out, tuple(seeds or ((0,) if small else (0, 1, 2))), 300 if small else None, tasks)

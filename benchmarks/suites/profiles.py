@@ -1,4 +1,4 @@
-"""Profiles: episode lengths, budgets and agent hyperparameters sized for a machine (SPEC §5).
+"""Profiles: episode lengths, budgets and agent hyperparameters sized for a machine (thesis §3.4.7, §6.2.5).
 
 A profile maps each task to its :class:`TaskSettings` and each algorithm *family* (``aif``, ``sac``, later
 ``chi``) to constructor arguments, optionally refined per task with a ``"family@task"`` key. The same
@@ -208,11 +208,11 @@ _THESIS_CHI = dict(
     policy_kwargs=dict(model_net_arch=[400, 400, 400], reward_net_arch=[400, 400]),
 )
 
-#: The original code's per-task values (SPEC §5 table): ensemble, hidden width (3 ensemble layers, 2 reward
+#: The original code's per-task values (thesis §3.4.7): ensemble, hidden width (3 ensemble layers, 2 reward
 #: layers of that width), horizon, iterations, candidates/top, epochs, action repeat, info weight.
 THESIS = Profile(
     name="thesis",
-    description="the thesis' hyperparameters (SPEC §5), sized for a GPU",
+    description="the thesis' hyperparameters (thesis §3.4.7, §6.2.5), sized for a GPU",
     device="auto",
     tasks={
         # Original code: 500 raw steps with action repeat 3; thesis text: 25 episodes.

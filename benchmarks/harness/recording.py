@@ -16,8 +16,8 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 
-from benchmarks.maze import MazeCoverage
-from benchmarks.store import RecordWriter
+from benchmarks.harness.store import RecordWriter
+from benchmarks.suites.maze import MazeCoverage
 
 #: Logger keys copied into episode records: SB3 averages ``plan/*`` over the steps since the last dump,
 #: and the job runner dumps at every episode end (``log_interval=1``), so each value is the episode's mean.

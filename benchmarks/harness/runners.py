@@ -1,9 +1,9 @@
 """Where jobs run: in this process, in a local process pool, or on a Ray cluster.
 
-A runner takes jobs and yields a :class:`benchmarks.jobs.JobOutcome` per job as each ends. Jobs are plain
-dataclasses and :func:`benchmarks.jobs.run_job` is a top-level function, so :class:`RayRunner` runs
-``ray.remote(run_job)``; its workers must see the same checkout and results directory at the same paths
-(one machine, or a shared file system).
+A runner takes jobs and yields a :class:`benchmarks.harness.jobs.JobOutcome` per job as each ends. Jobs are
+plain dataclasses and :func:`benchmarks.harness.jobs.run_job` is a top-level function, so
+:class:`RayRunner` runs ``ray.remote(run_job)``; its workers must see the same checkout and results
+directory at the same paths (one machine, or a shared file system).
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
-from benchmarks.jobs import Job, JobOutcome, run_job
+from benchmarks.harness.jobs import Job, JobOutcome, run_job
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 class Runner(ABC):

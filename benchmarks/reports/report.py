@@ -21,10 +21,12 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks import ch4_report, store
-from benchmarks.claims import Verdict, claims_markdown, evaluate
-from benchmarks.stats import BOOTSTRAP_REPS, interval, mean_std
-from benchmarks.store import JobRecords
+from benchmarks.harness import store
+from benchmarks.harness.machine import describe_commit, describe_machine
+from benchmarks.harness.store import JobRecords
+from benchmarks.reports import ch4_report
+from benchmarks.reports.claims import Verdict, claims_markdown, evaluate
+from benchmarks.reports.stats import BOOTSTRAP_REPS, interval, mean_std
 
 REPORT_NAME = "report.md"
 CURVES_NAME = "curves.png"
@@ -135,26 +137,12 @@ def _unique(values: list[Any]) -> list[Any]:
     return out
 
 
-def _machine_line(machine: dict[str, Any]) -> str:
-    gpu = machine.get("gpu") or "none"
-    return (
-        f"{machine.get('platform')}, {machine.get('cpu_count')} CPUs, Python {machine.get('python')}, "
-        f"torch {machine.get('torch')}, GPU: {gpu}"
-    )
-
-
-def _commit_name(commit: dict[str, Any] | None) -> str:
-    if commit is None:
-        return "unknown (no git)"
-    return f"`{commit['commit'][:12]}`" + (" (uncommitted changes)" if commit["dirty"] else " (clean)")
-
-
 def _commit_text(starts: list[dict[str, Any]]) -> str:
     """The commit of every job: one commit for all, or each commit with the task/algorithm seeds it ran
     (a suite's results should come from one clean commit; where they do not, the reader sees which)."""
     groups: dict[str, dict[str, list[int]]] = defaultdict(lambda: defaultdict(list))
     for start in starts:
-        groups[_commit_name(start.get("commit"))][f"{start['task']}/{start['algorithm']}"].append(
+        groups[describe_commit(start.get("commit"))][f"{start['task']}/{start['algorithm']}"].append(
             start["seed"]
         )
     if len(groups) == 1:
@@ -179,7 +167,7 @@ def header(suite: str, profile: str, jobs: list[JobRecords]) -> str:
         f"- generated: {store.now()} by `python -m benchmarks report`",
         f"- jobs: {len(finished)} finished, {len(jobs) - len(finished)} unfinished; ran {began} to {ended}",
         f"- commit: {commit_text or 'unknown'}",
-        *(f"- machine: {_machine_line(m)}" for m in _unique([s.get("machine", {}) for s in starts])),
+        *(f"- machine: {describe_machine(m)}" for m in _unique([s.get("machine", {}) for s in starts])),
         "- device, torch threads per job: "
         + ", ".join(
             f"{d} x {t}" for d, t in _unique([(s.get("device"), s.get("torch_threads")) for s in starts])

@@ -2,7 +2,7 @@
 
 Record types (the ``type`` field): one ``start`` (configuration, machine, commit), one ``episode`` per
 finished episode, written and fsync'ed when the episode ends, and a final ``done`` marker. A file without
-``done`` belongs to an unfinished job (see :mod:`benchmarks.jobs` for how it is resumed).
+``done`` belongs to an unfinished job (see :mod:`benchmarks.harness.jobs` for how it is resumed).
 """
 
 from __future__ import annotations

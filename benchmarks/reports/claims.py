@@ -1,5 +1,5 @@
-"""The thesis' claims (SPEC §6, numbered 1-7): the evidence each takes from the job files and the rule
-that turns it into a verdict, ``holds``, ``does not hold`` or ``not run`` (with the reason).
+"""The thesis' claims of §3.5 and §6.2.5 (numbered 1-7): the evidence each takes from the job files and the
+rule that turns it into a verdict, ``holds``, ``does not hold`` or ``not run`` (with the reason).
 
 Conventions: only finished jobs count; a statistic is first computed per seed, then averaged over seeds;
 episodes are numbered from 1 and episode 1 of a model-based agent is random data collection, so its
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from benchmarks.store import JobRecords
+from benchmarks.harness.store import JobRecords
 
 HOLDS, FAILS, NOT_RUN = "holds", "does not hold", "not run"
 
@@ -327,7 +327,7 @@ def evaluate(jobs: Sequence[JobRecords]) -> list[Verdict]:
 def claims_markdown(profile: str, verdicts: list[Verdict]) -> str:
     """The claims table of one profile, with the rules below it."""
     lines = [
-        f"# Thesis claims (SPEC §6), profile `{profile}`",
+        f"# Thesis claims, profile `{profile}`",
         "",
         "Written by `python -m benchmarks report` from the finished jobs of every suite under this profile. "
         + " ".join(__doc__.split("\n\n")[1].split()),

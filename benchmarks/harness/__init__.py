@@ -1,0 +1,2 @@
+"""Running and storing jobs: jobs, runners (process pool, Ray), the JSON-lines store, recording, progress,
+machine facts."""

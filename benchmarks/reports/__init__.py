@@ -1,0 +1,1 @@
+"""What the results say: markdown tables, figures, statistics, and the claims with their verdict rules."""
