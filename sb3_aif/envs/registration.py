@@ -12,6 +12,7 @@ ENV_ENTRY_POINTS: dict[str, str] = {
     "sb3_aif/HalfCheetahRun-v0": "sb3_aif.envs.half_cheetah:make_half_cheetah_run",
     "sb3_aif/PointMassWall-v0": "sb3_aif.envs.point_mass:make_point_mass_wall",
     "sb3_aif/Chemotaxis-v0": "sb3_aif.envs.chemotaxis:make_chemotaxis",
+    "sb3_aif/InformationSampling-v0": "sb3_aif.envs.information_sampling:make_information_sampling",
 }
 
 
