@@ -21,7 +21,8 @@ class Suite:
     :param task_algorithms: task -> the algorithms that run on it, where not all of ``algorithms`` do.
     :param kind: ``"jobs"`` (one results file per task x algorithm x seed), ``"throughput"`` (the
         measurements of :mod:`benchmarks.throughput_suite`, one results file per profile) or ``"batched"``
-        (:mod:`benchmarks.ch4`: all agents as one tensor program, one ``results.json`` per profile).
+        (:mod:`benchmarks.ch4`: all agents as one tensor program, one ``results.json`` per profile) or
+        ``"observers"`` (:mod:`benchmarks.ch5`: the simulated observers, one ``seed<k>.json`` per seed).
     """
 
     name: str
@@ -110,6 +111,16 @@ SUITES: dict[str, Suite] = {
             algorithms=("efe", "instrumental", "epistemic", "random"),
             seeds=(0,),
             kind="batched",
+        ),
+        Suite(
+            "ch5",
+            "thesis ch. 5: simulated observers sampling by expected information, predictiveness, "
+            "uncertainty or at random on the categorisation task (writes results/ch5/<profile>/seed<k>.json; "
+            "claims 18-20)",
+            tasks=(),
+            algorithms=("expected_information", "predictive", "uncertainty", "random"),
+            seeds=tuple(range(30)),  # a seed costs seconds; settings were chosen on seeds 100-102
+            kind="observers",
         ),
     )
 }

@@ -55,7 +55,7 @@ def test_every_algorithm_a_task_runs_can_be_selected_by_name() -> None:
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["run", "--suite", "ch5"], "unknown suite 'ch5'"),
+        (["run", "--suite", "ch99"], "unknown suite 'ch99'"),
         (["run", "--suite", "ch3", "--task", "nope"], "unknown task 'nope'"),
         (["run", "--suite", "ch6", "--task", "cup_catch"], "not in suite 'ch6'"),
         (["run", "--suite", "ch3", "--algorithm", "nope"], "unknown algorithm 'nope'"),
