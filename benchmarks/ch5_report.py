@@ -65,6 +65,19 @@ def agreement_change(res: dict[str, Any], strategy: str = "expected_information"
     return float(per_block[:EARLY_BLOCKS].mean()), float(per_block[-LATE_BLOCKS:].mean())
 
 
+def same_sets(res: dict[str, Any], strategy: str, other: str = "predictive") -> int:
+    """Trials on which the two observers fixated the same set of locations (in any order)."""
+    pairs = zip(res["strategies"][strategy]["locations"], res["strategies"][other]["locations"])
+    return sum(set(a) == set(b) for a, b in pairs)
+
+
+def seed_names(runs: list[dict[str, Any]]) -> str:
+    """The runs' seeds, ``a-b`` when they are consecutive."""
+    seeds = [r["seed"] for r in runs]
+    consecutive = seeds == list(range(seeds[0], seeds[0] + len(seeds)))
+    return f"{seeds[0]}-{seeds[-1]}" if consecutive and len(seeds) > 2 else ", ".join(map(str, seeds))
+
+
 def _mean_sem(values: list[float]) -> tuple[float, float]:
     x = np.asarray(values, dtype=np.float64)
     return float(x.mean()), float(x.std(ddof=1) / np.sqrt(x.size)) if x.size > 1 else float("inf")
@@ -106,10 +119,7 @@ def verdicts(results_dir: Path, profile: str) -> list[Verdict]:
             Verdict(18 + i, s, r, NOT_RUN, why, "none") for i, (s, r) in enumerate(zip(STATEMENTS, RULES))
         ]
     cfg = runs[0]["config"]
-    used = (
-        f"ch5/{profile}: seeds {','.join(str(r['seed']) for r in runs)}, {cfg['blocks']} x "
-        f"{cfg['trials_per_block']} trials"
-    )
+    used = f"ch5/{profile}: seeds {seed_names(runs)}, {cfg['blocks']} x {cfg['trials_per_block']} trials"
     ttc = {s: [trials_to_criterion(r, s) for r in runs] for s in STRATEGIES}
     parts = [
         _positive([a - b for a, b in zip(ttc[o], ttc["expected_information"])])
@@ -120,7 +130,9 @@ def verdicts(results_dir: Path, profile: str) -> list[Verdict]:
         "trials to criterion (mean over seeds): "
         + ", ".join(f"{SHORT[s]} {np.mean(v):.1f}" for s, v in ttc.items())
         + f"; predictive - exp. info {parts[0][1]}, uncertainty - exp. info {parts[1][1]}; "
-        f"predictive ties exp. info on {ties}/{len(runs)} seeds"
+        f"predictive ties exp. info on {ties}/{len(runs)} seeds; the two fixate the same set of locations on "
+        f"{sum(same_sets(r, 'expected_information') for r in runs)}/"
+        f"{sum(len(r['strategies']['predictive']['locations']) for r in runs)} trials"
     ]
     ok = [parts[0][0] and parts[1][0]]
     share = {s: [omission_share(r, s, HIGH_OMISSION) for r in runs] for s in STRATEGIES}
@@ -190,7 +202,7 @@ def plot(runs: list[dict[str, Any]], path: Path) -> None:
     ax.axhline(CHANCE_SHARE, color="grey", lw=0.8, ls=":")
     ax.set_xticks(np.arange(3), [f"omission {p}" for p in levels])
     ax.set(ylabel="share of fixations", title="fixations by omission probability (all trials)")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper center")
     ax = axes[3]
     for i, s in enumerate(STRATEGIES):
         v = np.array([_blocks(r, s, "agreement") for r in runs])
@@ -226,7 +238,7 @@ def write_report(results_dir: Path, profile: str) -> tuple[Path, Path, str]:
         f"# Suite `ch5`, profile `{profile}`",
         "",
         f"- ran: the categorisation task (sb3_aif/envs/information_sampling.py), {len(runs)} simulated "
-        f"participants (seeds {', '.join(str(r['seed']) for r in runs)}), each {cfg['blocks']} blocks x "
+        f"participants (seeds {seed_names(runs)}), each {cfg['blocks']} blocks x "
         f"{cfg['trials_per_block']} trials, one observer per strategy on the same stimuli; learner prior "
         f"count {cfg['concentration']:g} per cell; argmax fixations and answers, ties at random",
         "- the human eye-tracking data of ch. 5 are not available: these are the models' own predictions, "
@@ -236,8 +248,8 @@ def write_report(results_dir: Path, profile: str) -> tuple[Path, Path, str]:
         "",
         f"| strategy | accuracy by thirds of the {cfg['blocks']} blocks | bits per trial after block 2 | "
         f"trials to accuracy {CRITERION} | fixations on omission 0.2 / 0.5 / 0.8 | P(same choice as "
-        f"predictive), blocks 1-{EARLY_BLOCKS} / last {LATE_BLOCKS} |",
-        "|---|---|---|---|---|---|",
+        f"predictive), blocks 1-{EARLY_BLOCKS} / last {LATE_BLOCKS} | trials fixating predictive's set |",
+        "|---|---|---|---|---|---|---|",
     ]
     for s in STRATEGIES:
         acc = np.mean([_blocks(r, s, "correct") for r in runs], axis=0)
@@ -248,8 +260,10 @@ def write_report(results_dir: Path, profile: str) -> tuple[Path, Path, str]:
             f"{np.mean([omission_share(r, s, p) for r in runs]):.2f}" for p in (0.2, 0.5, 0.8)
         )
         early, late = np.mean([agreement_change(r, s) for r in runs], axis=0)
+        same = np.mean([same_sets(r, s) / len(r["strategies"][s]["locations"]) for r in runs])
         lines.append(
-            f"| {SHORT[s]} | {thirds} | {bits:.2f} | {ttc:.1f} | {shares} | {early:.2f} / {late:.2f} |"
+            f"| {SHORT[s]} | {thirds} | {bits:.2f} | {ttc:.1f} | {shares} | {early:.2f} / {late:.2f} | "
+            f"{same:.1%} |"
         )
     lines += ["", "| claim | verdict | evidence |", "|---|---|---|"]
     lines += [

@@ -104,6 +104,19 @@ def test_expected_information_is_zero_where_categories_agree():
     assert float(expected_information(posterior, likelihood)[0]) == pytest.approx(0.0, abs=1e-12)
 
 
+def test_an_unlearned_location_scores_no_information_and_the_least_predictiveness():
+    # Every category's conditional is uniform at a location never seen: eq. 5.6 gives exactly 0 and
+    # eq. 5.4 its minimum 1 - log2(F), whatever the posterior, so neither score ever explores it.
+    counts = learner_prior()
+    counts = update_learner(counts, th.tensor(2), th.tensor([0, 3]), th.tensor([1, 2]))
+    posterior = th.tensor([0.1, 0.2, 0.6, 0.1], dtype=th.float64)
+    likelihood = feature_likelihood(counts)
+    eig, pred = expected_information(posterior, likelihood), predictive_score(posterior, likelihood)
+    assert eig[[1, 2, 4, 5]].abs().max() < 1e-12 and (eig[[0, 3]] > 0).all()
+    assert pred[[1, 2, 4, 5]].tolist() == pytest.approx([1 - 2.0] * 4)
+    assert (pred[[0, 3]] > -1.0).all()
+
+
 def test_learner_update_hand_worked():
     counts = learner_prior(n_locations=2, n_features=2, n_categories=2)
     # Trial of category 1: feature 1 at location 0, an omission at location 1.
