@@ -15,14 +15,12 @@ places a feature at all six locations (the thesis' stimuli had two blank locatio
 learner of eq. 5.1 cannot represent), and every location splits the four categories into two pairs that
 share a feature, each of the three ways to pair four categories used by two locations:
 
-=========  ===  ===  ===  ===  ===  ===
-category   l0   l1   l2   l3   l4   l5
-=========  ===  ===  ===  ===  ===  ===
-A          0    2    1    3    0    1
-B          0    3    2    3    2    3
-C          1    2    2    0    0    3
-D          1    3    1    0    2    1
-=========  ===  ===  ===  ===  ===  ===
+| category | l0 | l1 | l2 | l3 | l4 | l5 |
+|---|---|---|---|---|---|---|
+| A | 0 | 2 | 1 | 3 | 0 | 1 |
+| B | 0 | 3 | 2 | 3 | 2 | 3 |
+| C | 1 | 2 | 2 | 0 | 0 | 3 |
+| D | 1 | 3 | 1 | 0 | 2 | 1 |
 
 So no single feature-location pair identifies a category (each belongs to exactly two), any two revealed
 locations of different pairings identify it, and two of the same pairing are redundant: with omissions and
