@@ -24,7 +24,7 @@ import numpy as np
 from benchmarks.harness import store
 from benchmarks.harness.machine import describe_commit, describe_machine
 from benchmarks.harness.store import JobRecords
-from benchmarks.reports import ch4_report
+from benchmarks.reports import ch4_report, ch5_report
 from benchmarks.reports.claims import Verdict, claims_markdown, evaluate
 from benchmarks.reports.stats import BOOTSTRAP_REPS, interval, mean_std
 
@@ -341,6 +341,7 @@ def write_claims(results_dir: Path, profile: str) -> tuple[Path, list[Verdict]]:
     verdicts = evaluate(store.load_results(results_dir, None, profile)) + ch4_report.verdicts(
         results_dir, profile
     )
+    verdicts += ch5_report.verdicts(results_dir, profile)
     path = Path(results_dir) / f"claims-{profile}.md"
     path.write_text(claims_markdown(profile, verdicts))
     return path, verdicts
@@ -353,6 +354,8 @@ def write_report(results_dir: Path, suite: str, profile: str) -> tuple[Path, Pat
     """
     if suite == "ch4":
         return ch4_report.write_report(results_dir, profile)
+    if suite == "ch5":
+        return ch5_report.write_report(results_dir, profile)
     jobs = store.load_results(results_dir, suite, profile)
     by_task: dict[str, list[JobRecords]] = defaultdict(list)
     for j in jobs:
@@ -369,4 +372,5 @@ def available(results_dir: Path) -> list[tuple[str, str]]:
     """(suite, profile) pairs that have at least one job file."""
     pairs = {(p.parents[3].name, p.parents[2].name) for p in Path(results_dir).glob("*/*/*/*/seed*.jsonl")}
     pairs |= {("ch4", p.parent.name) for p in Path(results_dir).glob(f"ch4/*/{ch4_report.RESULTS_NAME}")}
+    pairs |= {("ch5", p.parent.name) for p in Path(results_dir).glob("ch5/*/seed*.json")}
     return sorted(pairs)
