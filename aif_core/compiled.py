@@ -4,15 +4,14 @@ A plan runs :func:`aif_core.rollout.member_fixed_rollout` once per iteration: H 
 tensors. At the cpu profile's sizes most of its time is elementwise passes (normalisers, activations, the
 log-variance clamps, the information gain) and their dispatch, about 230 operators a step, not matmuls.
 Compiled as a whole, the horizon loop is unrolled into one graph and inductor fuses those passes into a few
-C++ loops (it needs only the C++ compiler of the machine); measured paired in one process on AIF's
-Half-Cheetah decision, this was 1.9x faster than eager against 1.4x for compiling one step at a time. At the
-thesis' sizes, where a step runs in several row blocks, a few steps are compiled as one graph that serves
-the whole horizon (:meth:`CompiledRollout.chunk_steps`). CHI's
+C++ loops (it needs only the C++ compiler of the machine), which beats compiling one step at a time since
+the fusions then cross the steps. At the thesis' sizes, where a step runs in several row blocks, a few
+steps are compiled as one graph that serves the whole horizon (:meth:`CompiledRollout.chunk_steps`). CHI's
 plan also rolls its actor through the model once (:func:`aif_core.priors.amortised_prior`): H steps of a
-few dozen operators on one state each, pure dispatch, which compiled runs about 7x faster. The compiled
-forms compute the same values up to float rounding, the rollout's random draws included (inductor falls
-back to aten's random operators); compiling costs tens of seconds once per shape, so it pays off only
-after many plans (the README's throughput paragraph says after how many).
+few dozen operators on one state each, pure dispatch, which compiling removes. The compiled forms compute
+the same values up to float rounding, the rollout's random draws included (inductor falls back to aten's
+random operators); compiling costs tens of seconds once per shape, so it pays off only after many plans
+(the performance guide of the docs gives the measured break-even).
 """
 
 from __future__ import annotations
@@ -23,22 +22,16 @@ from typing import Any
 
 import torch as th
 
+from aif_core.cpu_blocks import one_step_block, step_blocks
 from aif_core.ensemble import GaussianEnsemble
 from aif_core.objectives import Objective
 from aif_core.priors import amortised_prior
-from aif_core.rollout import (
-    RolloutState,
-    SequenceScores,
-    member_fixed_rollout,
-    member_fixed_steps,
-    one_step_block,
-    step_blocks,
-)
+from aif_core.rollout import RolloutState, SequenceScores, member_fixed_rollout, member_fixed_steps
 
-#: The most row blocks (:func:`aif_core.rollout.cpu_block_rows`) of one compiled run of steps where a
+#: The most row blocks (:func:`aif_core.cpu_blocks.cpu_block_rows`) of one compiled run of steps where a
 #: step has several: inductor's C++ wrapper compiles in time proportional to the kernels of a graph, and
-#: 30 blocks (5 thesis-sized steps on 2 threads) compiled in 40-43 s; the whole horizon of 30 such steps
-#: with the Python wrapper took 176 s (cold caches).
+#: 30 blocks (5 thesis-sized steps on 2 threads) compile in well under a minute, less than the whole
+#: horizon's graph with the Python wrapper.
 CHUNK_BLOCKS = 30
 
 
@@ -85,7 +78,7 @@ class CompiledRollout:
 
     The first call of each compiles for its shapes (static: the loop over the steps is unrolled); a call
     with new shapes compiles again. On CPU the rollout is compiled with inductor's C++ wrapper: the whole
-    horizon as one graph where a step is one row block (:func:`aif_core.rollout.one_step_block`), else
+    horizon as one graph where a step is one row block (:func:`aif_core.cpu_blocks.one_step_block`), else
     :meth:`chunk_steps` steps at a time (:func:`aif_core.rollout.member_fixed_steps`), one graph run for
     every chunk of the horizon between an eager start and end; on other devices the whole horizon with the
     Python wrapper. If a compiled call raises and the eager function on the
@@ -114,13 +107,10 @@ class CompiledRollout:
 
     def __call__(self, *args: Any) -> SequenceScores:
         # Inductor's C++ wrapper calls the kernels from C++ instead of Python, saving a few microseconds a
-        # kernel: at the cpu profile's sizes (one block a step; fresh processes, alternating) AIF's plan
-        # was 3-9% and CEM-MPC's 14% faster, CHI's unchanged; the whole horizon is one graph there. Where a
-        # CPU step runs in several row blocks (the thesis' sizes) the wrapper's compile time grows with the
-        # blocks of the unrolled graph (not done after 20 minutes for 30 steps of 6 blocks), so the steps
-        # are compiled a few at a time (:meth:`chunk_steps`), one graph that serves every chunk: horizon-5
-        # thesis-sized plans on 2 threads, interleaved in one process, 106.6 against 111.0 ms with the
-        # Python wrapper, 201.6 against 207.1 ms on 1 thread.
+        # kernel, which matters where a step is one row block (the cpu profile's sizes): the whole horizon
+        # is one graph there. Where a CPU step runs in several row blocks (the thesis' sizes) the wrapper's
+        # compile time grows with the blocks of the unrolled graph, beyond any useful bound for 30 steps,
+        # so the steps are compiled a few at a time (:meth:`chunk_steps`), one graph serving every chunk.
         ensemble, _, objective, states, actions, n_particles = args[:6]  # member_fixed_rollout's arguments
         if states.device.type != "cpu":
             return self._rollout(*args)

@@ -84,8 +84,8 @@ class EnsembleLinear(CastableWeights, nn.Module):
 
 def first_members(tensor: th.Tensor, n: int) -> th.Tensor:
     """The first ``n`` members' entries of a per-member ``tensor`` (E, ...): a view where ``n < E``, the
-    tensor itself otherwise, since an eager plan is bound by the operators it dispatches (a slice at every
-    layer call made AIF's Mountain Car plan 0.94-0.95x of 858202e's against 0.98x without)."""
+    tensor itself otherwise, since an eager plan is bound by the operators it dispatches and a slice at
+    every layer call is one more of them."""
     return tensor if tensor.shape[0] == n else tensor[:n]
 
 

@@ -3,10 +3,9 @@
 A plan at the thesis' sizes allocates and frees outputs of megabytes at every operator (eager) or row block
 (compiled). glibc serves requests above its mmap threshold with fresh pages and returns free memory at the
 top of the heap to the system once more than its trim threshold lies there; both adapt to the sizes seen,
-but not enough for this pattern, so the next output is page-faulted in again, 4 KiB at a time. The
-Half-Cheetah-sized plan on 2 threads, fresh processes, alternating: eager 1.08-1.18 million minor faults
-and 8.65-8.83 s per plan, with the thresholds raised fewer than 700 and 5.93-6.48 s; compiled 21-23
-thousand faults against 56. torch's CPU allocator is glibc's malloc; it keeps no cache of its own.
+but not enough for this pattern, so the next output is page-faulted in again, 4 KiB at a time: a
+Half-Cheetah-sized eager plan faulted about a million times, and ran a third slower for it. torch's CPU
+allocator is glibc's malloc; it keeps no cache of its own.
 
 :func:`score_sequences` raises the thresholds once per process at its first CPU call
 (:func:`keep_freed_memory`); ``AIF_KEEP_FREED_MEMORY=0`` in the environment turns that off. The process then

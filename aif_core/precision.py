@@ -54,13 +54,11 @@ def affine(x: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
     (E, B, in) x (E, in, out) + (E, 1, out) for a 3-D ``weight`` (the ensemble's), else ``nn.Linear``'s
     (..., in) x (out, in)^T + (out,).
 
-    Eager, one fused call (``baddbmm`` / ``addmm``) is the faster: AIF's Mountain Car plan 105.6 against
-    109.1 ms, the reward model's add 59.2 against 60.9 ms (1 thread, interleaved in one process). Compiled,
+    Eager, one fused call (``baddbmm`` / ``addmm``) is the faster: one operator instead of two. Compiled,
     the bias is added after the product, so that the add fuses into the activation's pass, where the fused
     call would first copy the bias into every row of its output. A 2-D product gets a leading unit
-    dimension: on CPU inductor rewrites ``mm`` + bias back into ``addmm`` (180 bias copies of (1000, 64) in a
-    CHI plan) but not through the view between them (CHI's plan 25.9 against 27.1 ms, CEM-MPC's 26.1
-    against 27.3 ms, 1 thread, interleaved in one process).
+    dimension: on CPU inductor rewrites ``mm`` + bias back into ``addmm`` (and its bias copies) but not
+    through the view between them.
     """
     if weight.dim() == 3:
         if th.compiler.is_compiling():

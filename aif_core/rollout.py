@@ -26,6 +26,7 @@ from typing import NamedTuple
 
 import torch as th
 
+from aif_core import cpu_blocks
 from aif_core.ensemble import GaussianEnsemble
 from aif_core.memory import keep_freed_memory
 from aif_core.objectives import Objective
@@ -199,55 +200,6 @@ def _score_mixture(
     return SequenceScores(objective.combine(extrinsic, epistemic), extrinsic, epistemic)
 
 
-#: A compiled rollout on CPU runs each step's rows in blocks whose widest activation holds at most this many
-#: floats (1 MiB) per torch thread, so that each matmul's output is still in cache when the fused pass after
-#: it (bias, activation) and the next matmul read it; the threads share a block's batches (see
-#: :meth:`aif_core.GaussianEnsemble.thread_balanced`). Half-Cheetah-sized plan, 1 thread: 12.9 -> 9.5 s
-#: (blocks of 131 rows); 2 threads, horizon 5, interleaved in one process: 116.7 ms a plan with blocks of
-#: 2^19 floats in all against 121.9 (2^18) and 127.8 ms (2^20). The eager rollout gained 2% with 1 thread
-#: and lost 5% with 2, so it keeps one block. The cpu profile's sizes fit in one block anyway.
-CPU_BLOCK_FLOATS = 2**18
-
-
-def step_block_rows(ensemble: GaussianEnsemble, device: th.device) -> int | None:
-    """Rows per block of a member-fixed step: while ``torch.compile`` traces on CPU, those of
-    :func:`cpu_block_rows`; else None, one block (eager operators make one pass per operator whatever the
-    blocks, and a GPU wants the largest batches)."""
-    if device.type != "cpu" or not th.compiler.is_compiling():
-        return None
-    return cpu_block_rows(ensemble)
-
-
-def cpu_block_rows(ensemble: GaussianEnsemble) -> int:
-    """Rows per member of a block of a compiled CPU step: as many as keep each thread's share of the widest
-    activation of all predicting members within :data:`CPU_BLOCK_FLOATS` (the threads of
-    :meth:`~aif_core.GaussianEnsemble.thread_balanced`, 1 outside it), a multiple of the ensemble's
-    :attr:`~aif_core.GaussianEnsemble.row_split`, so that every block's matmuls split too."""
-    split, floats = ensemble.row_split, CPU_BLOCK_FLOATS * ensemble.balanced_threads
-    return max(split, floats // (ensemble.n_members * ensemble.widest_layer) // split * split)
-
-
-def step_blocks(ensemble: GaussianEnsemble, actions: th.Tensor, n_particles: int, probe: bool = False) -> int:
-    """Row blocks (:func:`cpu_block_rows`) of a compiled CPU step of the (B, N, H, A) candidates'
-    member-fixed particles, with ``probe`` also those of the probe rows (one per candidate)."""
-    block, candidates = cpu_block_rows(ensemble), actions.shape[0] * actions.shape[1]
-    blocks = -(-candidates * (n_particles // ensemble.n_members) // block)
-    return blocks + (-(-candidates // block) if probe else 0)
-
-
-def one_step_block(ensemble: GaussianEnsemble, actions: th.Tensor, n_particles: int) -> bool:
-    """Whether a compiled CPU step of the (B, N, H, A) candidates' member-fixed particles is one block (its
-    probe rows, at most as many per member, then too)."""
-    return step_blocks(ensemble, actions, n_particles) == 1
-
-
-def row_blocks(n_rows: int, size: int | None) -> list[slice]:
-    """Slices of ``n_rows`` rows, each of at most ``size`` rows (None: one slice)."""
-    if size is None:
-        return [slice(0, n_rows)]
-    return [slice(i, min(i + size, n_rows)) for i in range(0, n_rows, size)]
-
-
 def member_fixed_step(
     ensemble: GaussianEnsemble,
     reward_fn: RewardFn,
@@ -261,8 +213,8 @@ def member_fixed_step(
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
     """One imagined step of member-fixed particles (:func:`member_fixed_rollout` runs it H times).
 
-    Rows are independent, so a compiled step runs them in blocks (:func:`step_block_rows`), which
-    changes nothing but speed.
+    Rows are independent, so a compiled step runs them in blocks
+    (:func:`aif_core.cpu_blocks.step_block_rows`), which changes nothing but speed.
 
     :param ensemble: the transition model.
     :param reward_fn: learned reward model or user function, called as ``reward_fn(s, a, s_next)`` and
@@ -278,16 +230,16 @@ def member_fixed_step(
     :param generator: random generator, used by the ``knn`` estimator only.
     :return: next states (E, M, S), extrinsic values (E * M,) in float64, epistemic values (K,) or None.
     """
-    block = step_block_rows(ensemble, states.device)
+    block = cpu_blocks.step_block_rows(ensemble, states.device)
     epistemic = None
     if probe_states is not None:
         values = []
-        for rows in row_blocks(probe_states.shape[0], block):
+        for rows in cpu_blocks.row_blocks(probe_states.shape[0], block):
             moments = ensemble.mean_variance(ensemble.features(probe_states[rows], probe_actions[rows]))
             values.append(objective.epistemic_value_from_variance(*moments, generator))
         epistemic = _cat(values, 0)
     blocks = []
-    for rows in row_blocks(states.shape[1], block):
+    for rows in cpu_blocks.row_blocks(states.shape[1], block):
         block_noise = None if noise is None else noise[:, rows]
         blocks.append(_particle_step(ensemble, reward_fn, states[:, rows], actions[:, rows], block_noise))
     next_states = _cat([block[0] for block in blocks], 1)

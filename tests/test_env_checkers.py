@@ -1,4 +1,4 @@
-"""Every task the project registers or builds passes gymnasium's and SB3's env checkers (issue 10, item 8).
+"""Every task the project registers or builds passes gymnasium's and SB3's env checkers.
 
 The checks are the checkers' own: gymnasium's ``check_env`` (spaces, reset seeding, step, close) and SB3's
 ``check_env``, with their warnings as failures except the few gymnasium raises for every wrapped or MuJoCo

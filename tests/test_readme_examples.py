@@ -1,4 +1,4 @@
-"""Every Python example of the README runs, unmodified, and says how long it takes (issue 10, item 5).
+"""Every Python example of the README runs, unmodified, and says how long it takes.
 
 Each ```python block runs as a script in a fresh process and an empty directory, with one torch thread
 (``OMP_NUM_THREADS=1``, so that timings do not depend on contention). ``SB3_AIF_README_SCALE`` (a number

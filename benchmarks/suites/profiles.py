@@ -89,7 +89,7 @@ def _copy(value: Any) -> Any:
     return value
 
 
-#: How the cpu profile's models learn and plan (issue 14, chosen on seeds 100-101, never on reported ones):
+#: How the cpu profile's models learn and plan (chosen on seeds 100-101, never on reported ones):
 #: each fit continues from the last one's weights and stops once 10% held-out data stop improving (5 epochs
 #: without a 1% gain, at most 100 epochs of batch 64), the reward model sees the state reached, and every
 #: candidate is followed by one member-mean particle per member.

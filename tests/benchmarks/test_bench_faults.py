@@ -1,4 +1,4 @@
-"""Faults of the harness: bad CLI values, a killed parent's workers, a corrupt job file (issue 9)."""
+"""Faults of the harness: bad CLI values, a killed parent's workers, a corrupt job file."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The compiled imagined rollout and amortised prior (issue 12): the eager values, the rollout's random
+"""The compiled imagined rollout and amortised prior: the eager values, the rollout's random
 draws included, and a clean fallback."""
 
 from __future__ import annotations
@@ -18,9 +18,10 @@ from aif_core import (
     score_sequences,
 )
 from aif_core import compiled as compiled_module
-from aif_core import rollout as rollout_module
+from aif_core import cpu_blocks as blocks_module
+from aif_core.cpu_blocks import cpu_block_rows
 from aif_core.priors import amortised_prior
-from aif_core.rollout import cpu_block_rows, member_fixed_steps
+from aif_core.rollout import member_fixed_steps
 
 
 @pytest.fixture(scope="module")
@@ -110,7 +111,7 @@ def test_chunks_of_compiled_steps_score_as_the_eager_rollout_with_one_graph(mode
     states, actions = th.randn(1, 3), th.rand(1, 10, 6, 2) * 2 - 1
     # Blocks of 3 rows per member: 4 of the 10 particles per member, 4 of the 10 probe rows; at most 16
     # blocks a run: 2 steps, 3 runs of the horizon of 6.
-    monkeypatch.setattr(rollout_module, "CPU_BLOCK_FLOATS", 3 * ensemble.n_members * ensemble.widest_layer)
+    monkeypatch.setattr(blocks_module, "CPU_BLOCK_FLOATS", 3 * ensemble.n_members * ensemble.widest_layer)
     monkeypatch.setattr(compiled_module, "CHUNK_BLOCKS", 16)
     rollout = CompiledRollout()
     assert rollout.chunk_steps(ensemble, objective, actions, 4) == 2

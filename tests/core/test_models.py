@@ -17,8 +17,8 @@ from aif_core import (
     information_gain,
     score_sequences,
 )
-from aif_core import rollout as rollout_module
-from aif_core.rollout import CPU_BLOCK_FLOATS, row_blocks, step_block_rows
+from aif_core import cpu_blocks as blocks_module
+from aif_core.cpu_blocks import CPU_BLOCK_FLOATS, row_blocks, step_block_rows
 from aif_core.training import gaussian_nll, reward_loss, split_holdout
 
 
@@ -303,11 +303,11 @@ def test_compiled_scores_in_row_blocks_equal_the_eager_scores(monkeypatch, threa
     objective = Objective("feef", preferred_reward=None, ig_variance_floor=0.3)
     states, actions = th.randn(2, 3), th.rand(2, 10, 4, 2) * 2 - 1
     # 3 rows per block: 14 blocks of the 40 particles per member, 7 of the 20 probe rows.
-    monkeypatch.setattr(rollout_module, "CPU_BLOCK_FLOATS", 3 * ensemble.n_members * ensemble.widest_layer)
+    monkeypatch.setattr(blocks_module, "CPU_BLOCK_FLOATS", 3 * ensemble.n_members * ensemble.widest_layer)
     sizes = []
-    traced = rollout_module.step_block_rows
+    traced = blocks_module.step_block_rows
     monkeypatch.setattr(
-        rollout_module, "step_block_rows", lambda *args: sizes.append(traced(*args)) or sizes[-1]
+        blocks_module, "step_block_rows", lambda *args: sizes.append(traced(*args)) or sizes[-1]
     )
     scores = []
     for rollout in (None, CompiledRollout()):

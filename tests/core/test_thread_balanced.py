@@ -1,5 +1,5 @@
-"""Members' rows split into batches of a multiple of the thread count (issue 12,
-:meth:`aif_core.GaussianEnsemble.thread_balanced`): the same values and gradients, the split where it
+"""Members' rows split into batches of a multiple of the thread count
+(:meth:`aif_core.GaussianEnsemble.thread_balanced`): the same values and gradients, the split where it
 applies, and the rollout's blocks split too."""
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ import pytest
 import torch as th
 
 from aif_core import CompiledRollout, GaussianEnsemble, Objective, RewardModel, score_sequences
-from aif_core import rollout as rollout_module
+from aif_core import cpu_blocks as blocks_module
+from aif_core.cpu_blocks import cpu_block_rows
 from aif_core.ensemble import MAX_SPLIT, balanced_split
-from aif_core.rollout import cpu_block_rows
 
 
 def _ensemble(n_members: int = 5) -> GaussianEnsemble:
@@ -132,15 +132,15 @@ def test_scores_on_two_threads_equal_the_one_thread_scores(threads, monkeypatch,
     states, actions = th.randn(2, 3), th.rand(2, 10, 4, 2) * 2 - 1
     # Blocks of 3 rows per member on 1 thread; on 2, twice the floats and a multiple of k = 2: 6 rows, 7
     # blocks of the 40 particles per member (the last of 4 rows), 4 of the 20 probe rows (the last of 2).
-    monkeypatch.setattr(rollout_module, "CPU_BLOCK_FLOATS", 3 * ensemble.n_members * ensemble.widest_layer)
+    monkeypatch.setattr(blocks_module, "CPU_BLOCK_FLOATS", 3 * ensemble.n_members * ensemble.widest_layer)
     seen = []  # (rows per block, the ensemble's split) of every traced step
-    traced = rollout_module.step_block_rows
+    traced = blocks_module.step_block_rows
 
     def step_block_rows(ensemble, device):
         seen.append((traced(ensemble, device), ensemble.row_split))
         return seen[-1][0]
 
-    monkeypatch.setattr(rollout_module, "step_block_rows", step_block_rows)
+    monkeypatch.setattr(blocks_module, "step_block_rows", step_block_rows)
     scores = []
     for n_threads in (1, 2):
         threads(n_threads)

@@ -1,4 +1,4 @@
-"""aif_core.validation and the objective's range checks: values, messages, warnings (issue 9)."""
+"""aif_core.validation and the objective's range checks: values, messages, warnings."""
 
 import math
 import warnings

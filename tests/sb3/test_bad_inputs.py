@@ -1,5 +1,5 @@
 """Bad inputs and faults given to AIF and CHI: a ValueError naming what is wrong, a warning for pointless
-settings, or finite planning where the input is legal (issue 9)."""
+settings, or finite planning where the input is legal."""
 
 import warnings
 import zipfile

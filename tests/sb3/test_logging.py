@@ -1,4 +1,4 @@
-"""TensorBoard: the README lists every key AIF, CHI and DiscreteAIF write, and only those (issue 10)."""
+"""TensorBoard: the README lists every key AIF, CHI and DiscreteAIF write, and only those."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""What the default settings give a planner on Half-Cheetah (issue 14's measurements, as tests).
+"""What the default settings give a planner on Half-Cheetah (measurements on that task, as tests).
 
 The ensemble and the reward model are fitted, as AIF fits them, on a random policy's transitions; the
 networks are the cpu profile's (2 x 64) to keep the test short, every other setting is AIF's default.

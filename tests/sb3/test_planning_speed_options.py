@@ -1,4 +1,4 @@
-"""The planning speed options of AIF and CHI (issue 12): ``compile_rollout`` plans with the eager step's
+"""The planning speed options of AIF and CHI: ``compile_rollout`` plans with the eager step's
 scores; ``matmul_dtype="bfloat16"`` ranks candidates as float32 does; both survive save/load."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""RL Baselines3 Zoo: AIF and CHI train and enjoy through the Zoo's own train() and enjoy() (issue 10)."""
+"""RL Baselines3 Zoo: AIF and CHI train and enjoy through the Zoo's own train() and enjoy()."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""EFEPlanner and EFELoss given bad arguments or inputs: the SB3 side's checks and messages (issue 9)."""
+"""EFEPlanner and EFELoss given bad arguments or inputs: the SB3 side's checks and messages."""
 
 from __future__ import annotations
 
