@@ -14,6 +14,7 @@ from benchmarks.harness import progress, store
 from benchmarks.harness.jobs import Job
 from benchmarks.harness.machine import device_problem
 from benchmarks.harness.runners import make_runner
+from benchmarks.reports.headline import write_headline
 from benchmarks.reports.report import available, write_claims, write_report
 from benchmarks.suites.algorithms import ALGORITHMS
 from benchmarks.suites.profiles import PROFILES
@@ -21,6 +22,8 @@ from benchmarks.suites.registry import SUITES
 from benchmarks.suites.tasks import TASKS
 
 DEFAULT_RESULTS = Path(__file__).resolve().parent / "results"
+#: The front page whose headline table ``report`` rewrites (only for the committed results tree).
+README = Path(__file__).resolve().parents[1] / "README.md"
 
 
 def catalogue() -> str:
@@ -190,6 +193,9 @@ def report(results_dir: Path, suite: str | None, profile: str | None, echo: bool
     for p in sorted({p for _, p in pairs}):
         path, verdicts = write_claims(results_dir, p)
         print(f"wrote {path}: " + ", ".join(f"claim {v.claim} {v.verdict}" for v in verdicts))
+    committed = Path(results_dir).resolve() == DEFAULT_RESULTS
+    path = write_headline(results_dir, README if committed else None)
+    print(f"wrote {path}" + (f" and the headline table of {README}" if committed else ""))
     return 0
 
 

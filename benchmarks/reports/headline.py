@@ -1,0 +1,122 @@
+"""The headline results table of the README and the docs' front page, written from the job files.
+
+``python -m benchmarks report`` writes it to ``results/headline.md`` and between the README's
+:data:`BEGIN` and :data:`END` markers, so that the front page never holds a number by hand; a test checks
+that the README's copy equals what the files give.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+from benchmarks.harness import store
+from benchmarks.reports.report import SeedSummary, summarise_seed
+from benchmarks.reports.stats import mean_std
+
+NAME = "headline.md"
+BEGIN, END = "<!-- headline results: written by `python -m benchmarks report` -->", "<!-- end headline -->"
+#: The agents' columns, in order, and their names on the page.
+COLUMNS = {"aif": "AIF", "chi": "CHI", "cem-mpc": "CEM-MPC", "sac": "SAC"}
+
+
+@dataclass(frozen=True)
+class Headline:
+    """One row: a task of a suite and the statistic that sums it up.
+
+    :param suite: suite name.
+    :param profile: profile name.
+    :param task: task name.
+    :param metric: ``"success rate"`` (share of successful episodes) or ``"return"`` (mean return over all
+        of a job's episodes); per seed, then mean ± std over the seeds.
+    :param claim: the thesis claim the row bears on, for the page.
+    """
+
+    suite: str
+    profile: str
+    task: str
+    metric: str
+    claim: int
+
+
+HEADLINES = (
+    Headline("quick", "cpu", "mountain_car", "success rate", 1),
+    Headline("ch3", "cpu", "cup_catch", "return", 3),
+    Headline("ch3", "cpu", "half_cheetah_run", "return", 4),
+    Headline("ch3", "cpu", "half_cheetah_flip", "return", 4),
+    Headline("ch6", "cpu", "half_cheetah_run", "return", 7),
+)
+
+
+def _statistic(seed: SeedSummary, metric: str) -> float | None:
+    return seed.success_rate if metric == "success rate" else seed.mean_return
+
+
+def headline_markdown(results_dir: Path, headlines: tuple[Headline, ...] = HEADLINES) -> str:
+    """The table: one row per entry of ``headlines`` that has finished jobs, mean ± std over seeds.
+
+    :param results_dir: root of the results tree.
+    :param headlines: the rows (default :data:`HEADLINES`).
+    """
+    lines = [
+        "| task (suite, profile) | env steps per job (after action repeat) | seeds | statistic | claim | "
+        + " | ".join(COLUMNS.values())
+        + " |",
+        "|" + "---|" * (5 + len(COLUMNS)),
+    ]
+    for h in headlines:
+        jobs = [j for j in store.load_results(results_dir, h.suite, h.profile) if j.finished]
+        by_algorithm: dict[str, list[float]] = defaultdict(list)
+        seeds, budgets = set(), set()
+        for job in jobs:
+            if job.path.parent.parent.name != h.task or job.start["algorithm"] not in COLUMNS:
+                continue
+            value = _statistic(summarise_seed(job), h.metric)
+            if value is not None:
+                by_algorithm[job.start["algorithm"]].append(value)
+                seeds.add(job.start["seed"])
+                budgets.add(job.start["total_timesteps"])
+        if not by_algorithm:
+            continue
+        fmt = ".2f" if h.metric == "success rate" else ".1f"
+        cells = []
+        for algorithm in COLUMNS:
+            values = by_algorithm.get(algorithm)
+            mean, std = mean_std(values) if values else (None, None)
+            cells.append("–" if values is None else f"{mean:{fmt}} ± {std:{fmt}}")
+        budget = ", ".join(f"{b:,}" for b in sorted(budgets))
+        lines.append(
+            f"| {h.task} ({h.suite}, {h.profile}) | {budget} | {len(seeds)} | {h.metric} | {h.claim} | "
+            + " | ".join(cells)
+            + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def splice(page: str, table: str) -> str:
+    """``page`` with the text between :data:`BEGIN` and :data:`END` replaced by ``table``.
+
+    :param page: the page's text.
+    :param table: the new block.
+    """
+    if BEGIN not in page or END not in page:
+        raise ValueError(f"the page has no headline block ({BEGIN!r} ... {END!r})")
+    head, rest = page.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    return f"{head}{BEGIN}\n{table}{END}{tail}"
+
+
+def write_headline(results_dir: Path, readme: Path | None) -> Path:
+    """Write ``results_dir/headline.md`` and, where ``readme`` is given, the README's headline block.
+
+    :param results_dir: root of the results tree.
+    :param readme: the README to update, or None.
+    :return: the path of ``headline.md``.
+    """
+    table = headline_markdown(results_dir)
+    path = Path(results_dir) / NAME
+    path.write_text(table)
+    if readme is not None:
+        readme.write_text(splice(readme.read_text(), table))
+    return path

@@ -1,0 +1,38 @@
+"""The headline table of the README: written from the job files, never by hand."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from benchmarks.__main__ import DEFAULT_RESULTS, README
+from benchmarks.reports.headline import BEGIN, END, Headline, headline_markdown, splice
+
+from .test_bench_report import write_synthetic
+
+
+def test_the_readme_table_is_the_one_the_result_files_give():
+    readme = README.read_text()
+    block = readme.split(BEGIN, 1)[1].split(END, 1)[0]
+    assert block == "\n" + headline_markdown(DEFAULT_RESULTS), "run `python -m benchmarks report`"
+
+
+def test_headline_rows_hold_the_seeds_mean_and_std(results_dir: Path):
+    """aif's success rates are 2/3 and 1/3 (mean 0.5, sample std 0.236), sac's 0 and 0."""
+    write_synthetic(results_dir)
+    table = headline_markdown(results_dir, (Headline("quick", "test", "mountain_car", "success rate", 1),))
+    row = table.splitlines()[2]
+    assert row == "| mountain_car (quick, test) | 30 | 2 | success rate | 1 | 0.50 ± 0.24 | – | – | 0.00 ± 0.00 |"
+    returns = headline_markdown(results_dir, (Headline("quick", "test", "mountain_car", "return", 1),))
+    assert "| 0.5 ± 0.2 | – | – | 0.0 ± 0.0 |" in returns
+    assert len(headline_markdown(results_dir, (Headline("ch3", "test", "cup_catch", "return", 3),))) == len(
+        table.splitlines()[0] + table.splitlines()[1]
+    ) + 2  # no jobs: the header alone
+
+
+def test_splice_replaces_only_the_block():
+    page = f"top\n{BEGIN}\nold\n{END}\nbottom\n"
+    assert splice(page, "new\n") == f"top\n{BEGIN}\nnew\n{END}\nbottom\n"
+    with pytest.raises(ValueError, match="no headline block"):
+        splice("no markers", "new\n")
