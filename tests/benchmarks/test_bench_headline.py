@@ -23,12 +23,15 @@ def test_headline_rows_hold_the_seeds_mean_and_std(results_dir: Path):
     write_synthetic(results_dir)
     table = headline_markdown(results_dir, (Headline("quick", "test", "mountain_car", "success rate", 1),))
     row = table.splitlines()[2]
-    assert row == "| mountain_car (quick, test) | 30 | 2 | success rate | 1 | 0.50 ± 0.24 | – | – | 0.00 ± 0.00 |"
+    assert row == (
+        "| mountain_car (quick, test) | 30 | 2 | success rate | 1 | 0.50 ± 0.24 | – | – | 0.00 ± 0.00 |"
+    )
     returns = headline_markdown(results_dir, (Headline("quick", "test", "mountain_car", "return", 1),))
     assert "| 0.5 ± 0.2 | – | – | 0.0 ± 0.0 |" in returns
-    assert len(headline_markdown(results_dir, (Headline("ch3", "test", "cup_catch", "return", 3),))) == len(
-        table.splitlines()[0] + table.splitlines()[1]
-    ) + 2  # no jobs: the header alone
+    assert (
+        len(headline_markdown(results_dir, (Headline("ch3", "test", "cup_catch", "return", 3),)))
+        == len(table.splitlines()[0] + table.splitlines()[1]) + 2
+    )  # no jobs: the header alone
 
 
 def test_splice_replaces_only_the_block():
