@@ -59,7 +59,7 @@ class CheckoutPlans:
     """An agent of a checkout in a worker process on one thread: each call times one of its plans there, so
     that the plans of several workers interleave and a drifting load hits them alike.
 
-    :param checkout: the checkout's root (this one, or e.g. ``git worktree add /tmp/base 858202e``).
+    :param checkout: the checkout's root (this one, or e.g. ``git worktree add /tmp/base <commit>``).
     :param algorithm: benchmark algorithm name.
     :param task: benchmark task name.
     :param profile: benchmark profile name.

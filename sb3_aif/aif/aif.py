@@ -13,7 +13,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from aif_core import Objective, RewardFn
-from sb3_aif.aif.policies import AIFPolicy, MlpPolicy
+from sb3_aif.aif.policies import PLANNER_ARGUMENTS, AIFPolicy, MlpPolicy
 from sb3_aif.common.acting import PlannedActing
 from sb3_aif.common.construction import (
     check_arguments,
@@ -26,24 +26,7 @@ from sb3_aif.common.construction import (
 SelfAIF = TypeVar("SelfAIF", bound="AIF")
 
 #: Constructor arguments that configure the policy; given through ``policy_kwargs`` they would be overwritten.
-_POLICY_ARGUMENTS = (
-    "ensemble_size",
-    "objective",
-    "horizon",
-    "n_candidates",
-    "top_k",
-    "n_iterations",
-    "n_particles",
-    "momentum",
-    "min_std",
-    "keep_elites",
-    "propagation",
-    "reward_next_state",
-    "n_elites",
-    "compile_rollout",
-    "matmul_dtype",
-    "reward_fn",
-)
+_POLICY_ARGUMENTS = ("objective", *PLANNER_ARGUMENTS)
 
 
 class AIF(PlannedActing, OffPolicyAlgorithm):
@@ -189,6 +172,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
+        given = locals()
         policy, env = resolve_policy_and_env(
             type(self).__name__, self.policy_aliases, policy, env, verbose, _init_setup_model
         )
@@ -234,25 +218,12 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         warn_endless_episodes(
             type(self).__name__, self.env, "train_freq", train_freq, "learn() never returns"
         )
-        self.ensemble_size = ensemble_size
-        self.horizon = horizon
-        self.n_candidates = n_candidates
-        self.top_k = top_k
-        self.n_iterations = n_iterations
-        self.n_particles = n_particles
-        self.momentum = momentum
-        self.min_std = min_std
-        self.keep_elites = keep_elites
-        self.propagation = propagation
+        for name in PLANNER_ARGUMENTS:
+            setattr(self, name, given[name])
         self.n_epochs = n_epochs
         self.holdout_ratio = holdout_ratio
         self.cold_start = cold_start
         self.patience = patience
-        self.reward_next_state = reward_next_state
-        self.n_elites = n_elites
-        self.compile_rollout = compile_rollout
-        self.matmul_dtype = matmul_dtype
-        self.reward_fn = reward_fn
         #: Number of model fits so far; actions are random until the first.
         self.n_model_fits = 0
         if _init_setup_model:
@@ -260,22 +231,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
 
     def _setup_model(self) -> None:
         self.policy_kwargs.update(
-            ensemble_size=self.ensemble_size,
-            objective=self.objective_config,
-            horizon=self.horizon,
-            n_candidates=self.n_candidates,
-            top_k=self.top_k,
-            n_iterations=self.n_iterations,
-            n_particles=self.n_particles,
-            momentum=self.momentum,
-            min_std=self.min_std,
-            keep_elites=self.keep_elites,
-            propagation=self.propagation,
-            reward_next_state=self.reward_next_state,
-            n_elites=self.n_elites,
-            compile_rollout=self.compile_rollout,
-            matmul_dtype=self.matmul_dtype,
-            reward_fn=self.reward_fn,
+            {name: getattr(self, name) for name in PLANNER_ARGUMENTS}, objective=self.objective_config
         )
         super()._setup_model()
         if self.n_envs > 1 and self.train_freq.unit.value == "episode":

@@ -27,6 +27,28 @@ from aif_core.rollout import SequenceScores
 from aif_core.validation import check_finite_observation, warn_non_finite_scores
 from sb3_aif.common.planning import ModelScoring, hidden_sizes
 
+#: AIF's planner and model arguments, listed once. :class:`sb3_aif.AIF` takes each under this name, keeps it
+#: as an attribute and hands it to the policy (with ``objective``, which it builds from its objective
+#: arguments); :class:`AIFPolicy` keeps what it was given in :attr:`~AIFPolicy.planner_arguments` and saves
+#: it with its constructor parameters. Both docstrings document every one (a test checks).
+PLANNER_ARGUMENTS = (
+    "ensemble_size",
+    "horizon",
+    "n_candidates",
+    "top_k",
+    "n_iterations",
+    "n_particles",
+    "momentum",
+    "min_std",
+    "keep_elites",
+    "propagation",
+    "reward_next_state",
+    "n_elites",
+    "compile_rollout",
+    "matmul_dtype",
+    "reward_fn",
+)
+
 
 class AIFPolicy(ModelScoring, BasePolicy):
     """Planning policy over a probabilistic ensemble and a reward model (thesis ch. 3, Algorithm 1).
@@ -93,6 +115,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
         matmul_dtype: str | th.dtype | None = None,
         reward_fn: RewardFn | None = None,
     ) -> None:
+        given = locals()
         super().__init__(
             observation_space,
             action_space,
@@ -100,6 +123,8 @@ class AIFPolicy(ModelScoring, BasePolicy):
             optimizer_kwargs=optimizer_kwargs,
             squash_output=True,
         )
+        #: The :data:`PLANNER_ARGUMENTS` this policy was built with, saved with it.
+        self.planner_arguments = {name: given[name] for name in PLANNER_ARGUMENTS}
         self.net_arch = hidden_sizes(
             net_arch,
             [200, 200, 200],
@@ -127,7 +152,6 @@ class AIFPolicy(ModelScoring, BasePolicy):
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.pop("normalize_images")  # observations are state vectors, never images
-        planner = self.planner
         data.update(
             lr_schedule=self._dummy_schedule,
             net_arch=self.net_arch,
@@ -135,22 +159,8 @@ class AIFPolicy(ModelScoring, BasePolicy):
             activation_fn=self.activation_fn,
             optimizer_class=self.optimizer_class,
             optimizer_kwargs=self.optimizer_kwargs,
-            ensemble_size=self.ensemble_size,
             objective=self.objective,
-            horizon=planner.horizon,
-            n_candidates=planner.n_candidates,
-            top_k=planner.top_k,
-            n_iterations=planner.n_iterations,
-            n_particles=self.n_particles,
-            momentum=self.momentum,
-            min_std=planner.min_std,
-            keep_elites=planner.keep_elites,
-            propagation=self.propagation,
-            reward_next_state=self.reward_next_state,
-            n_elites=self.ensemble.n_members if self.ensemble.n_members < self.ensemble_size else None,
-            compile_rollout=self.compiled_rollout is not None,
-            matmul_dtype=self.matmul_dtype,
-            reward_fn=self.reward_fn,
+            **self.planner_arguments,
         )
         return data
 

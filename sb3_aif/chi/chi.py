@@ -15,7 +15,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule, TrainFrequencyUnit
 
 from aif_core import Objective, RewardFn
-from sb3_aif.chi.policies import CHIPolicy, MlpPolicy
+from sb3_aif.chi.policies import PLANNER_ARGUMENTS, CHIPolicy, MlpPolicy
 from sb3_aif.common.acting import PlannedActing
 from sb3_aif.common.construction import (
     check_arguments,
@@ -29,29 +29,7 @@ from sb3_aif.common.construction import (
 SelfCHI = TypeVar("SelfCHI", bound="CHI")
 
 #: Constructor arguments that configure the policy; given through ``policy_kwargs`` they would be overwritten.
-_POLICY_ARGUMENTS = (
-    "ensemble_size",
-    "objective",
-    "horizon",
-    "n_candidates",
-    "n_iterations",
-    "n_particles",
-    "kappa",
-    "beta",
-    "momentum",
-    "kl_tol",
-    "std_tol",
-    "relative_beta",
-    "keep_elites",
-    "propagation",
-    "terminal_value",
-    "gamma",
-    "reward_next_state",
-    "n_elites",
-    "compile_rollout",
-    "matmul_dtype",
-    "reward_fn",
-)
+_POLICY_ARGUMENTS = ("objective", *PLANNER_ARGUMENTS)
 #: ``policy_kwargs`` of the model part, dropped when exporting to a plain SAC.
 _MODEL_POLICY_KWARGS = (
     *_POLICY_ARGUMENTS,
@@ -248,6 +226,7 @@ class CHI(PlannedActing, SAC):
         reward_fn: RewardFn | None = None,
         _init_setup_model: bool = True,
     ) -> None:
+        given = locals()
         policy, env = resolve_policy_and_env(
             type(self).__name__, self.policy_aliases, policy, env, verbose, _init_setup_model
         )
@@ -301,37 +280,20 @@ class CHI(PlannedActing, SAC):
             device,
             _init_setup_model=False,
         )
-        self.ensemble_size = ensemble_size
-        self.horizon = horizon
-        self.n_candidates = n_candidates
-        self.n_iterations = n_iterations
-        self.n_particles = n_particles
-        self.kappa = kappa
-        self.beta = beta
-        self.momentum = momentum
-        self.kl_tol = kl_tol
-        self.std_tol = std_tol
-        self.relative_beta = relative_beta
-        self.keep_elites = keep_elites
-        self.propagation = propagation
-        self.terminal_value = terminal_value
+        for name in PLANNER_ARGUMENTS:
+            setattr(self, name, given[name])
         self.n_epochs = n_epochs
         self.model_learning_rate = model_learning_rate
         self.model_batch_size = model_batch_size
         self.holdout_ratio = holdout_ratio
         self.cold_start = cold_start
         self.patience = patience
-        self.reward_next_state = reward_next_state
-        self.n_elites = n_elites
-        self.compile_rollout = compile_rollout
-        self.matmul_dtype = matmul_dtype
         self.model_train_freq = check_train_freq("model_train_freq", model_train_freq)
         name = type(self).__name__
         warn_endless_episodes(name, self.env, "train_freq", train_freq, "learn() never returns")
         warn_endless_episodes(
             name, self.env, "model_train_freq", model_train_freq, "the models are fitted only once"
         )
-        self.reward_fn = reward_fn
         # Step and episode counts at the last model fit, for model_train_freq.
         self._model_fit_timestep = 0
         self._model_fit_episode = 0
@@ -340,27 +302,7 @@ class CHI(PlannedActing, SAC):
 
     def _setup_model(self) -> None:
         self.policy_kwargs.update(
-            ensemble_size=self.ensemble_size,
-            objective=self.objective_config,
-            horizon=self.horizon,
-            n_candidates=self.n_candidates,
-            n_iterations=self.n_iterations,
-            n_particles=self.n_particles,
-            kappa=self.kappa,
-            beta=self.beta,
-            momentum=self.momentum,
-            kl_tol=self.kl_tol,
-            std_tol=self.std_tol,
-            relative_beta=self.relative_beta,
-            keep_elites=self.keep_elites,
-            propagation=self.propagation,
-            terminal_value=self.terminal_value,
-            gamma=self.gamma,
-            reward_next_state=self.reward_next_state,
-            n_elites=self.n_elites,
-            compile_rollout=self.compile_rollout,
-            matmul_dtype=self.matmul_dtype,
-            reward_fn=self.reward_fn,
+            {name: getattr(self, name) for name in PLANNER_ARGUMENTS}, objective=self.objective_config
         )
         super()._setup_model()
 

@@ -26,6 +26,34 @@ from aif_core.priors import amortised_prior
 from aif_core.validation import check_finite_observation, check_tolerance, warn_non_finite_scores
 from sb3_aif.common.planning import ModelScoring, hidden_sizes
 
+#: CHI's planner and model arguments, listed once. :class:`sb3_aif.CHI` takes each under this name, keeps it
+#: as an attribute (``gamma`` is SAC's own) and hands it to the policy (with ``objective``, which it builds
+#: from its objective arguments); :class:`CHIPolicy` keeps what it was given in
+#: :attr:`~CHIPolicy.planner_arguments` and saves it with its constructor parameters. Both docstrings
+#: document every one (a test checks).
+PLANNER_ARGUMENTS = (
+    "ensemble_size",
+    "horizon",
+    "n_candidates",
+    "n_iterations",
+    "n_particles",
+    "kappa",
+    "beta",
+    "momentum",
+    "kl_tol",
+    "std_tol",
+    "relative_beta",
+    "keep_elites",
+    "propagation",
+    "terminal_value",
+    "gamma",
+    "reward_next_state",
+    "n_elites",
+    "compile_rollout",
+    "matmul_dtype",
+    "reward_fn",
+)
+
 
 class CHIPolicy(ModelScoring, SACPolicy):
     """SAC's policy (actor and critics, unchanged) holding a probabilistic ensemble, a reward model and a
@@ -150,6 +178,7 @@ class CHIPolicy(ModelScoring, SACPolicy):
         matmul_dtype: str | th.dtype | None = None,
         reward_fn: RewardFn | None = None,
     ) -> None:
+        given = locals()
         super().__init__(
             observation_space,
             action_space,
@@ -168,6 +197,8 @@ class CHIPolicy(ModelScoring, SACPolicy):
             n_critics,
             share_features_extractor,
         )
+        #: The :data:`PLANNER_ARGUMENTS` this policy was built with, saved with it.
+        self.planner_arguments = {name: given[name] for name in PLANNER_ARGUMENTS}
         check_tolerance("kl_tol", kl_tol)  # n_particles is checked with the models
         check_tolerance("std_tol", std_tol)
         self.model_net_arch = hidden_sizes(
@@ -219,7 +250,6 @@ class CHIPolicy(ModelScoring, SACPolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        planner = self.planner
         data.update(
             share_features_extractor=self.share_features_extractor,
             model_net_arch=self.model_net_arch,
@@ -227,27 +257,8 @@ class CHIPolicy(ModelScoring, SACPolicy):
             model_activation_fn=self.model_activation_fn,
             model_optimizer_class=self.model_optimizer_class,
             model_optimizer_kwargs=self.model_optimizer_kwargs,
-            ensemble_size=self.ensemble_size,
             objective=self.objective,
-            horizon=planner.horizon,
-            n_candidates=planner.n_candidates,
-            n_iterations=planner.n_iterations,
-            n_particles=self.n_particles,
-            kappa=planner.kappa,
-            beta=planner.beta,
-            momentum=planner.momentum,
-            kl_tol=planner.kl_tol,
-            std_tol=self.std_tol,
-            relative_beta=planner.relative_beta,
-            keep_elites=planner.keep_elites,
-            propagation=self.propagation,
-            terminal_value=self.terminal_value,
-            gamma=self.gamma,
-            reward_next_state=self.reward_next_state,
-            n_elites=self.ensemble.n_members if self.ensemble.n_members < self.ensemble_size else None,
-            compile_rollout=self.compiled_rollout is not None,
-            matmul_dtype=self.matmul_dtype,
-            reward_fn=self.reward_fn,
+            **self.planner_arguments,
         )
         return data
 
