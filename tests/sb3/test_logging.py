@@ -1,4 +1,4 @@
-"""TensorBoard: the README lists every key AIF, CHI and DiscreteAIF write, and only those (issue 10)."""
+"""TensorBoard: the logging page lists every key AIF, CHI and DiscreteAIF write, and only those."""
 
 from __future__ import annotations
 
@@ -12,14 +12,14 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 import sb3_aif  # noqa: F401  (registers the tasks)
 from sb3_aif import AIF, CHI, DiscreteAIF
 
-README = Path(__file__).resolve().parents[2] / "README.md"
+LOGGING_PAGE = Path(__file__).resolve().parents[2] / "docs" / "guides" / "logging.md"
 NETS = dict(net_arch=[8], model_net_arch=[8], reward_net_arch=[8])
 
 
-def readme_keys() -> dict[str, dict[str, str]]:
-    """algorithm -> {key: its "when" cell} from the README's table of logged keys."""
-    text = README.read_text()
-    table = text[text.index("| key |", text.index("## Logging and TensorBoard")) :]
+def listed_keys() -> dict[str, dict[str, str]]:
+    """algorithm -> {key: its "when" cell} from the logging page's table of logged keys."""
+    text = LOGGING_PAGE.read_text()
+    table = text[text.index("| key |", text.index("## Keys")) :]
     table = table[: table.index("\n\n")]
     keys: dict[str, dict[str, str]] = {}
     for line in table.splitlines()[2:]:
@@ -48,7 +48,7 @@ TINY = dict(ensemble_size=2, horizon=3, n_candidates=16, n_iterations=2, n_epoch
 
 
 @pytest.mark.parametrize("name", ["AIF", "CHI", "DiscreteAIF"])
-def test_tensorboard_keys_are_the_readmes(name, tmp_path):
+def test_tensorboard_keys_are_the_logging_pages(name, tmp_path):
     tb = str(tmp_path / "tb")
     if name == "AIF":
         nets = dict(net_arch=[8], reward_net_arch=[8])
@@ -58,11 +58,11 @@ def test_tensorboard_keys_are_the_readmes(name, tmp_path):
         model = CHI("MlpPolicy", mountain_car(), tensorboard_log=tb, **extra, **TINY)
     else:
         model = DiscreteAIF(gym.make("FrozenLake-v1"), tensorboard_log=tb, seed=0)
-    listed = readme_keys()[name]
+    listed = listed_keys()[name]
     # Default settings on a task with is_success: every listed key but gSDE's appears.
     expected = {key for key, when in listed.items() if "use_sde" not in when}
     assert logged_keys(model, 30 if name != "DiscreteAIF" else 60, tmp_path) == expected
 
 
-def test_readme_lists_planned_share():
-    assert "plan/planned_share" in readme_keys()["CHI"]
+def test_logging_page_lists_planned_share():
+    assert "plan/planned_share" in listed_keys()["CHI"]
