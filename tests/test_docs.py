@@ -15,7 +15,8 @@ from tests.markdown_examples import check_example, examples
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The pages, without the result files that docs/results links in.
-PAGES = sorted(p for p in (ROOT / "docs").rglob("*.md") if "results" not in p.relative_to(ROOT / "docs").parts)
+DOCS = ROOT / "docs"
+PAGES = sorted(p for p in DOCS.rglob("*.md") if "results" not in p.relative_to(DOCS).parts)
 #: Examples shown in the README as well run once, in its test.
 README_CODE = {e.code for e in examples(ROOT / "README.md")}
 EXAMPLES = [e for page in PAGES for e in examples(page) if e.code not in README_CODE]
@@ -45,9 +46,10 @@ def test_docs_example_runs_and_states_its_time(example, tmp_path):
 
 def included_lines() -> list[tuple[str, str, int, int]]:
     """(page, included file, first line, last line) of every line-range snippet of the pages."""
-    return [
-        (page.name, path, int(a), int(b)) for page in PAGES for path, a, b in LINE_SNIPPET.findall(page.read_text())
-    ]
+    found = []
+    for page in PAGES:
+        found += [(page.name, path, int(a), int(b)) for path, a, b in LINE_SNIPPET.findall(page.read_text())]
+    return found
 
 
 def test_line_snippets_leave_out_only_figures():
@@ -67,7 +69,23 @@ def test_line_snippets_leave_out_only_figures():
 
 
 def test_design_page_names_every_core_module():
-    text = (ROOT / "docs" / "guides" / "design.md").read_text()
+    text = (DOCS / "guides" / "design.md").read_text()
     rows = set(re.findall(r"^\| `aif_core/(\w+)\.py` \|", text, re.MULTILINE))
     modules = {p.stem for p in (ROOT / "aif_core").glob("*.py")} - {"__init__"}
     assert modules <= rows, f"modules without a row on the design page: {sorted(modules - rows)}"
+
+
+def test_tasks_page_names_every_registered_id_and_task():
+    from benchmarks.suites.task_envs import ANT_MAZE_ID, CUP_CATCH_ID
+    from benchmarks.suites.tasks import TASKS
+    from sb3_aif.envs.registration import ENV_ENTRY_POINTS
+
+    text = (DOCS / "guides" / "tasks.md").read_text()
+    names = [*ENV_ENTRY_POINTS, CUP_CATCH_ID, ANT_MAZE_ID, *TASKS]
+    assert [name for name in names if f"`{name}`" not in text] == []
+
+
+def test_front_page_links_every_page():
+    text = (DOCS / "index.md").read_text()
+    pages = [p.relative_to(DOCS).as_posix() for p in PAGES if p.name != "index.md"]
+    assert [page for page in pages if f"]({page})" not in text] == []
