@@ -3,6 +3,7 @@ takes, and every included result file is shown whole but for its figure lines.""
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import re
 import subprocess
@@ -27,7 +28,8 @@ IMAGE = re.compile(r"^!\[[^\]]*\]\([^)]+\)$")
 
 def test_docs_build_in_strict_mode(tmp_path):
     """A broken link, a missing API name, a missing snippet or a page left out of the nav fails the build."""
-    pytest.importorskip("mkdocs")
+    if importlib.util.find_spec("mkdocs") is None:
+        pytest.fail("mkdocs is part of the tests extra (through docs) and must be installed")
     env = {**os.environ, "PYTHONPATH": str(ROOT), "NO_MKDOCS_2_WARNING": "1"}
     command = [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")]
     result = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
