@@ -1,6 +1,6 @@
 """Active inference and control as hybrid inference for Stable-Baselines3.
 
-Importing the package registers its tasks with gymnasium (ids in the README).
+Importing the package registers its tasks with gymnasium (ids in the docs' tasks guide).
 """
 
 from sb3_aif.aif import AIF

@@ -36,9 +36,9 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
     extrinsic_weight * KL_tau] (eq. 3.18) through the learned models and executes its first action.
     Learning (§3.4.6): random actions for ``learning_starts`` steps (default: the first episode), then after
     every ``train_freq`` the ensemble and the reward model are fitted on the whole replay buffer (by
-    default until a held-out 10% stops improving, continuing from the last fit's weights: see the README
-    for why these defaults depart from the thesis' 100 epochs from scratch); actions are planned once the
-    models have been fitted.
+    default until a held-out 10% stops improving, continuing from the last fit's weights: the Notes of the
+    AIF docs page say why these defaults depart from the thesis' 100 epochs from scratch); actions are
+    planned once the models have been fitted.
 
     ``AIF("MlpPolicy", env)``, the shorthand ``AIF(env)`` and env ids (``AIF("Pendulum-v1")``) all work.
 
@@ -88,13 +88,13 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         predict (PETS/MBPO's elites; needs ``holdout_ratio > 0``); None: all.
     :param compile_rollout: run the imagined rollout of "ts"/"mean" particles (the whole horizon) through
         ``torch.compile`` (:class:`aif_core.CompiledRollout`): the same scores, faster once compiled;
-        compiling takes about a minute at the first plan (the README's throughput paragraph has the
+        compiling takes about a minute at the first plan (the docs' performance guide has the
         measured break-even). Falls back to the eager rollout, with a warning, where compilation is
         unavailable.
     :param matmul_dtype: ``"bfloat16"`` or ``"float16"``: the planner's matmuls (ensemble and learned
         reward model) in that precision, states and scores in float32 (:mod:`aif_core.precision`); several
         times faster on GPUs and on CPUs with AMX at the thesis' model sizes, slower where the matmuls are
-        small or the hardware lacks it (the README's throughput paragraph has the measurements). None:
+        small or the hardware lacks it (the docs' performance guide has the measurements). None:
         float32.
     :param buffer_size: replay buffer size.
     :param learning_starts: steps of random actions before the first fit; None: the first episode.

@@ -116,7 +116,7 @@ class CHI(PlannedActing, SAC):
     :param beta: inverse step size beta of eq. 6.22 (> 0): weights exp(R_k / beta), in return units. Alone
         (``relative_beta=0``) it must be set on the scale of the imagined-return differences between
         candidates: far below them the weights pick one candidate and the plan collapses onto it (on
-        Half-Cheetah run, beta=1 did; see the README's results).
+        Half-Cheetah run, beta=1 did; see the Notes of the CHI docs page).
     :param momentum: share of the previous mean and std kept at each refit.
     :param kl_tol: stop iterating once KL(q_i || q_{i-1}) per dimension is below this; None: never. Keep it
         well above the sampling floor 1 / n_candidates (e.g. 5 / n_candidates).
@@ -146,7 +146,7 @@ class CHI(PlannedActing, SAC):
     :param compile_rollout: run the imagined rollout of "ts"/"mean" particles (the whole horizon), and the
         actor's rollout through the model for the prior (eq. 6.25), through ``torch.compile``
         (:class:`aif_core.CompiledRollout`): the same scores and prior, faster once compiled;
-        compiling takes about a minute at the first plan (the README's throughput paragraph has the
+        compiling takes about a minute at the first plan (the docs' performance guide has the
         measured break-even). Each falls back to its eager form, with a warning, where compilation is
         unavailable.
     :param matmul_dtype: ``"bfloat16"`` or ``"float16"``: the planner's matmuls in that precision, as for

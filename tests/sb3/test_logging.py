@@ -1,8 +1,4 @@
-<<<<<<< HEAD
-"""TensorBoard: the README lists every key AIF, CHI and DiscreteAIF write, and only those."""
-=======
 """TensorBoard: the logging page lists every key AIF, CHI and DiscreteAIF write, and only those."""
->>>>>>> i30-docs
 
 from __future__ import annotations
 
