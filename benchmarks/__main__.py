@@ -206,6 +206,12 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m benchmarks") 
 
         profile = args.profile or SUITES[args.suite].default_profile
         return run_suite(profile, args.results_dir, args.seeds, args.task)
+    if SUITES.get(args.suite) is not None and SUITES[args.suite].kind == "ch61":
+        from benchmarks.ch61 import run_suite as run_ch61
+
+        return run_ch61(
+            args.profile or SUITES[args.suite].default_profile, args.results_dir, args.seeds, args.task
+        )
     jobs = select_jobs(parser, args)
     problem = device_problem(args.device) if args.device is not None else None
     if problem is not None:

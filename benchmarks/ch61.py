@@ -6,15 +6,17 @@ the 1797 digits bundled with scikit-learn (pixels scaled to [0, 1]), split once 
 784-500-500-10. As in the thesis: tanh, weight normalisation on theta, Adam (learning rate 0.01), batch 64,
 test accuracy on the whole test set every 100 batches, labels clamped at the top in training and free at
 test. Settings the thesis gives but the digits do not suit, and settings it does not give, were chosen on
-seeds 100-102 (not reported): kappa 0.1 (thesis 0.01), 1500 batches, a free top of standard predictive
-coding initialised at 0.
+seed 100 (not reported): kappa 0.1 (thesis 0.01: with 64 pixels instead of 784 the bottom-up drive of eq.
+6.8 is about 12 times weaker, and on seed 100 standard predictive coding with 100 iterations at 0.01 fell
+to 80% test accuracy after 300 batches while at 0.1 it learned as the hybrid does), 1000 batches (about
+49 epochs), a free top of standard predictive coding initialised at 0.
 
 Runs (one JSON file per variant and seed, written when the run ends, skipped when present):
 
 - ``hpc``, ``pc``: 100 iterations, no threshold (Fig. 6.3A, Fig. 6.5D; claims 14, 16).
 - ``hpc-10``, ``pc-10``: 10 iterations (Fig. 6.5A; claim 16).
-- ``hpc-adaptive``: the 0.005 threshold, and from the middle of the run every image (training and test)
-  turned by 90 degrees (Fig. 6.4B and the shift; claim 15).
+- ``hpc-adaptive``: the 0.005 threshold over 2000 batches, every image (training and test) turned by 90
+  degrees from batch 1000 on (Fig. 6.4B and the shift; claim 15).
 - ``hpc-n100``, ``hpc-n500``, ``hpc-n1000``: training sets of 100, 500 and 1000 images (§6.1.4 "Learning
   with limited data"; the thesis' 5000 is more than the digits hold, so the fourth size is the whole 1300,
   the ``hpc`` run; claim 17).
@@ -54,7 +56,8 @@ class Ch61Config:
     :param batches: training batches of the run.
     :param eval_every: batches between test evaluations (also one before training).
     :param n_train: training images used (None: all).
-    :param shift_at: batch from which every image is turned by 90 degrees, or None.
+    :param shift: whether the run lasts ``2 * batches`` batches, every image (training and test) turned by
+        90 degrees from batch ``batches`` on.
     """
 
     sizes: tuple[int, ...] = (64, 128, 128, 10)
@@ -67,7 +70,7 @@ class Ch61Config:
     batches: int = 1000
     eval_every: int = 100
     n_train: int | None = None
-    shift_at: int | None = None
+    shift: bool = False
 
 
 #: Variant -> its changes to the default configuration.
@@ -76,7 +79,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "pc": dict(amortised=False),
     "hpc-10": dict(iterations=10),
     "pc-10": dict(amortised=False, iterations=10),
-    "hpc-adaptive": dict(threshold=0.005, batches=3000, shift_at=1500),
+    "hpc-adaptive": dict(threshold=0.005, shift=True),
     "hpc-n100": dict(n_train=100),
     "hpc-n500": dict(n_train=500),
     "hpc-n1000": dict(n_train=1000),
@@ -125,8 +128,9 @@ def evaluate(net: HybridPredictiveCoding, x: th.Tensor, y: th.Tensor) -> dict[st
 
 
 def train_run(cfg: Ch61Config, seed: int) -> dict[str, Any]:
-    """One run: ``cfg.batches`` batches of Algorithm 2 with labels clamped, evaluations every
-    ``cfg.eval_every``; returns the per-batch iterations and free energies and the evaluations."""
+    """One run: ``cfg.batches`` batches (twice that with ``cfg.shift``) of Algorithm 2 with labels clamped
+    and test evaluations every ``cfg.eval_every``; returns the per-batch iterations and initial free
+    energies, the evaluations and the images generated from each label."""
     th.manual_seed(seed)
     gen = th.Generator().manual_seed(seed)
     x_train, y_train, x_test, y_test = digits()
@@ -141,12 +145,13 @@ def train_run(cfg: Ch61Config, seed: int) -> dict[str, Any]:
     order = th.empty(0, dtype=th.long)
     iterations, free_energy, evals = [], [], []
     wall = time.perf_counter()
-    for batch in range(cfg.batches + 1):
-        shifted = cfg.shift_at is not None and batch >= cfg.shift_at
+    total = 2 * cfg.batches if cfg.shift else cfg.batches
+    for batch in range(total + 1):
+        shifted = cfg.shift and batch >= cfg.batches
         if batch % cfg.eval_every == 0:
             with th.no_grad():
                 evals.append(dict(batch=batch, **evaluate(net, turn(x_test) if shifted else x_test, y_test)))
-        if batch == cfg.batches:
+        if batch == total:
             break
         while len(order) < cfg.batch_size:  # epochs of the training set, reshuffled, cut into batches
             order = th.cat([order, th.randperm(len(y_train), generator=gen)])

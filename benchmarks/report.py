@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks import ch4_report, store
+from benchmarks import ch4_report, ch61_report, store
 from benchmarks.claims import Verdict, claims_markdown, evaluate
 from benchmarks.stats import BOOTSTRAP_REPS, interval, mean_std
 from benchmarks.store import JobRecords
@@ -350,8 +350,10 @@ def plot_curves(by_task: dict[str, list[JobRecords]], path: Path, title: str) ->
 
 def write_claims(results_dir: Path, profile: str) -> tuple[Path, list[Verdict]]:
     """Write ``<results>/claims-<profile>.md`` from every suite's jobs under ``profile``."""
-    verdicts = evaluate(store.load_results(results_dir, None, profile)) + ch4_report.verdicts(
-        results_dir, profile
+    verdicts = (
+        evaluate(store.load_results(results_dir, None, profile))
+        + ch4_report.verdicts(results_dir, profile)
+        + ch61_report.verdicts(results_dir, profile)
     )
     path = Path(results_dir) / f"claims-{profile}.md"
     path.write_text(claims_markdown(profile, verdicts))
@@ -365,6 +367,8 @@ def write_report(results_dir: Path, suite: str, profile: str) -> tuple[Path, Pat
     """
     if suite == "ch4":
         return ch4_report.write_report(results_dir, profile)
+    if suite == "ch61":
+        return ch61_report.write_report(results_dir, profile)
     jobs = store.load_results(results_dir, suite, profile)
     by_task: dict[str, list[JobRecords]] = defaultdict(list)
     for j in jobs:
@@ -381,4 +385,5 @@ def available(results_dir: Path) -> list[tuple[str, str]]:
     """(suite, profile) pairs that have at least one job file."""
     pairs = {(p.parents[3].name, p.parents[2].name) for p in Path(results_dir).glob("*/*/*/*/seed*.jsonl")}
     pairs |= {("ch4", p.parent.name) for p in Path(results_dir).glob(f"ch4/*/{ch4_report.RESULTS_NAME}")}
+    pairs |= {("ch61", p.parents[1].name) for p in Path(results_dir).glob("ch61/*/*/seed*.json")}
     return sorted(pairs)

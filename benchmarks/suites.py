@@ -21,7 +21,8 @@ class Suite:
     :param task_algorithms: task -> the algorithms that run on it, where not all of ``algorithms`` do.
     :param kind: ``"jobs"`` (one results file per task x algorithm x seed), ``"throughput"`` (the
         measurements of :mod:`benchmarks.throughput_suite`, one results file per profile) or ``"batched"``
-        (:mod:`benchmarks.ch4`: all agents as one tensor program, one ``results.json`` per profile).
+        (:mod:`benchmarks.ch4`: all agents as one tensor program, one ``results.json`` per profile) or
+        ``"ch61"`` (:mod:`benchmarks.ch61`: one ``seed<k>.json`` per variant and seed).
     """
 
     name: str
@@ -110,6 +111,16 @@ SUITES: dict[str, Suite] = {
             algorithms=("efe", "instrumental", "epistemic", "random"),
             seeds=(0,),
             kind="batched",
+        ),
+        Suite(
+            "ch61",
+            "thesis §6.1.4: hybrid vs standard predictive coding on 8x8 digits, fixed and adaptive "
+            "iterations, a mid-run shift, small training sets (writes results/ch61/<profile>/<variant>/"
+            "seed<k>.json; claims 14-17; --task picks variants)",
+            tasks=(),
+            algorithms=("hpc", "pc", "hpc-10", "pc-10", "hpc-adaptive", "hpc-n100", "hpc-n500", "hpc-n1000"),
+            seeds=(0, 1, 2),
+            kind="ch61",
         ),
     )
 }

@@ -117,5 +117,5 @@ def test_report_writes_the_claims_table(results_dir: Path) -> None:
                      finished_at="2026-01-01T00:01:00+00:00"))  # fmt: skip
     assert main(["report", "--results-dir", str(results_dir)]) == 0
     text = (results_dir / "claims-test.md").read_text()
-    assert text.count("**not run**") == 13 and "FEEF half holds" in text  # 7 + the six ch4 claims
+    assert text.count("**not run**") == 17 and "FEEF half holds" in text  # 7 + six ch4 + four ch61 claims
     assert "quick/test/mountain_car/aif seeds 0" in text and "## Verdict rules" in text
