@@ -19,6 +19,7 @@ from aif_core.objectives import (
 )
 from aif_core.planners import UPDATES, PlanResult, SequencePlanner, gaussian_kl, shift_plan
 from aif_core.precision import MATMUL_DTYPES, check_matmul_dtype, matmul_precision
+from aif_core.predictive_coding import HybridPredictiveCoding, Inference
 from aif_core.reward import RewardFn, RewardModel
 from aif_core.rollout import (
     SequenceScores,
@@ -48,6 +49,8 @@ __all__ = [
     "EnsembleLinear",
     "FitResult",
     "GaussianEnsemble",
+    "HybridPredictiveCoding",
+    "Inference",
     "Normalizer",
     "Objective",
     "PlanResult",
