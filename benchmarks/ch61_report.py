@@ -309,8 +309,8 @@ def write_report(results_dir: Path, profile: str) -> tuple[Path, Path, str]:
         f"{first['threads']}; {seconds / 60:.1f} CPU-minutes over all runs",
         "",
         "| variant | iterations | threshold | training images | seeds | final accuracy | final amortised "
-        "| mean iterations, last 100 batches | s per run |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| mean iterations, last 100 batches | largest bottom-layer error at test | s per run |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for variant, runs in res.items():
         c = config_of(variant, profile)
@@ -319,14 +319,18 @@ def write_report(results_dir: Path, profile: str) -> tuple[Path, Path, str]:
             f"{final(runs, 'amortised_accuracy'):.3f}" if "amortised_accuracy" in runs[0]["evals"][0] else "-"
         )
         its = np.mean([np.mean(r["iterations"][-100:]) for r in runs])
+        worst = curve(runs, "generative_mse")[1].max()
+        seconds = np.mean([r["seconds"] for r in runs])
         lines.append(
             f"| {variant} | {c.iterations} | {c.threshold if c.threshold is not None else '-'} | "
             f"{c.n_train or 1300} | {','.join(str(r['seed']) for r in runs)} | {accs.mean():.3f} ± "
-            f"{accs.std():.3f} | {amort} | {its:.1f} | {np.mean([r['seconds'] for r in runs]):.0f} |"
+            f"{accs.std():.3f} | {amort} | {its:.1f} | {worst:.2g} | {seconds:.0f} |"
         )
     lines += [
         "",
-        f"Final: mean of the last {FINAL_EVALS} test evaluations; ± the standard deviation over seeds.",
+        f"Final: mean of the last {FINAL_EVALS} test evaluations; ± the standard deviation over seeds. "
+        "Largest bottom-layer error: the largest mean squared error between the data and its top-down "
+        "prediction after test inference, over seeds and evaluations (a diverging inference shows here).",
         "",
         "| claim | verdict | evidence |",
         "|---|---|---|",
