@@ -204,7 +204,12 @@ def plot(res: dict[str, list[dict[str, Any]]], path: Path) -> None:
     for variant, label, color in (("hpc", "HPC", "C0"), ("pc", "standard PC", "C1")):
         if variant in res:
             _band(b, res[variant], "generative_mse", label, color)
-    b.set(title="B. bottom-layer squared error at test (Fig. 6.3B)", xlabel="training batch", yscale="log")
+    b.set(
+        title="B. bottom-layer squared error at test (Fig. 6.3B)",
+        xlabel="training batch",
+        yscale="log",
+        ylabel="mean squared error",
+    )
     b.legend(fontsize=8)
     if "hpc-adaptive" in res:
         runs = res["hpc-adaptive"]
@@ -219,7 +224,7 @@ def plot(res: dict[str, list[dict[str, Any]]], path: Path) -> None:
         _band(d2, runs, "accuracy", "test accuracy", "C3")
         d2.set(ylim=(0, 1), ylabel="test accuracy")
         d2.legend(fontsize=8, loc="center right")
-        d.legend(fontsize=8, loc="upper right")
+        d.legend(fontsize=8, loc="center left")
     d.set(
         title="D. iterations to the 0.005 threshold (Fig. 6.4B)",
         xlabel="training batch",
