@@ -166,6 +166,12 @@ def _band(ax: Any, runs: list[dict[str, Any]], key: str, label: str, color: str)
     ax.fill_between(batches, mean - std, mean + std, color=color, alpha=0.2)
 
 
+def _legend(ax: Any, **kwargs: Any) -> None:
+    """A legend where the panel has labelled lines (a suite run in part leaves some panels empty)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kwargs)
+
+
 def plot(res: dict[str, list[dict[str, Any]]], path: Path) -> None:
     """Fig. 6.3A-B, 6.4B, 6.5A/D and 6.6 on one page."""
     import matplotlib
@@ -200,7 +206,7 @@ def plot(res: dict[str, list[dict[str, Any]]], path: Path) -> None:
             if variant in res:
                 _band(ax, res[variant], key, label, color)
         ax.set(title=title, xlabel="training batch", ylabel="test accuracy", ylim=(0, 1))
-        ax.legend(fontsize=8)
+        _legend(ax, fontsize=8)
     for variant, label, color in (("hpc", "HPC", "C0"), ("pc", "standard PC", "C1")):
         if variant in res:
             _band(b, res[variant], "generative_mse", label, color)
@@ -210,7 +216,7 @@ def plot(res: dict[str, list[dict[str, Any]]], path: Path) -> None:
         yscale="log",
         ylabel="mean squared error",
     )
-    b.legend(fontsize=8)
+    _legend(b, fontsize=8)
     if "hpc-adaptive" in res:
         runs = res["hpc-adaptive"]
         its = np.array([r["iterations"] for r in runs], dtype=float)
@@ -241,7 +247,7 @@ def plot(res: dict[str, list[dict[str, Any]]], path: Path) -> None:
         ylabel="test accuracy",
         ylim=(0, 1),
     )
-    e.legend(fontsize=7, ncol=2)
+    _legend(e, fontsize=7, ncol=2)
     gaps = [
         (n, curve(res[v], "accuracy")[1] - curve(res[v], "amortised_accuracy")[1])
         for v, n in SIZES.items()

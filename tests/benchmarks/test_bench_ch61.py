@@ -3,34 +3,33 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
 from pathlib import Path
 
+import pytest
 import torch as th
 
+from benchmarks.__main__ import main
 from benchmarks.ch61 import digits, turn
 
 
-def test_ch61_suite_runs_resumes_and_reports(run_bench: Callable, tmp_path: Path) -> None:
-    args = ("run", "--suite", "ch61", "--profile", "test", "--task", "hpc", "hpc-adaptive", "--seeds", "0")
-    result = run_bench(*args, "--results-dir", tmp_path)
-    assert result.returncode == 0, result.stderr
+def test_ch61_suite_runs_resumes_and_reports(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    args = ["run", "--suite", "ch61", "--profile", "test", "--task", "hpc", "hpc-adaptive", "--seeds", "0"]
+    args += ["--results-dir", str(tmp_path)]
+    assert main(args) == 0
     run = json.loads((tmp_path / "ch61" / "test" / "hpc-adaptive" / "seed0.json").read_text())
     assert len(run["iterations"]) == 2 * run["config"]["batches"] and run["config"]["threshold"] == 0.005
     assert [e["batch"] for e in run["evals"]] == list(range(0, 41, 10))
-    again = run_bench(*args, "--results-dir", tmp_path)
-    assert again.returncode == 0 and again.stdout.count("done already") == 2
-    report = run_bench("report", "--suite", "ch61", "--results-dir", tmp_path)
-    assert report.returncode == 0, report.stderr
+    capsys.readouterr()
+    assert main(args) == 0 and capsys.readouterr().out.count("done already") == 2
+    assert main(["report", "--suite", "ch61", "--results-dir", str(tmp_path)]) == 0
     text = (tmp_path / "ch61" / "test" / "report.md").read_text()
     assert "| hpc-adaptive | 100 | 0.005 |" in text
     assert (tmp_path / "ch61" / "test" / "figures.png").stat().st_size > 10_000
     claims = (tmp_path / "claims-test.md").read_text()
     assert "| 14. §6.1" in claims and "no finished runs of pc" in claims and "| 15. §6.1" in claims
-    bad = run_bench(
-        "run", "--suite", "ch61", "--profile", "test", "--task", "nope", "--results-dir", tmp_path
-    )
-    assert bad.returncode == 2 and "variants" in bad.stdout
+    capsys.readouterr()
+    assert main(["run", "--suite", "ch61", "--profile", "test", "--task", "nope"]) == 2
+    assert "variants" in capsys.readouterr().out
 
 
 def test_digits_split_and_turn() -> None:

@@ -129,12 +129,12 @@ def test_learning_rules_are_local_and_reduce_their_errors() -> None:
         eps = mu[i - 1] - (a if i == 1 else th.tanh(a))
         th.testing.assert_close(layer.weight.grad, -(eps * slope).T @ mu[i] / x.shape[0])
     opt = th.optim.SGD(net.amortised_layers.parameters(), lr=0.05)
-    before = float(net.local_losses(mu)[1])
+    before = net.local_losses(mu)[1].item()
     for _ in range(20):
         opt.zero_grad()
         net.local_losses(mu)[1].backward()
         opt.step()
-    assert float(net.local_losses(mu)[1]) < before
+    assert net.local_losses(mu)[1].item() < before
 
 
 def test_bad_arguments_raise() -> None:
