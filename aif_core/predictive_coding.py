@@ -197,15 +197,15 @@ class HybridPredictiveCoding(nn.Module):
     ) -> tuple[list[th.Tensor], float]:
         """The gradients of :meth:`energy_gradient` and :meth:`mean_squared_errors` from one pass."""
         grads = [th.zeros_like(m) for m in mu]
-        squared = 0.0
+        squared = []
         for i in range(1, len(mu)):
             w, b = theta[i - 1]
             pred, slope = self._predict_down(i, mu[i], w, b)
             eps = mu[i - 1] - pred
             grads[i - 1] += eps
             grads[i] -= (eps * slope) @ w
-            squared += float((eps**2).mean())
-        return grads, squared
+            squared.append((eps**2).mean())
+        return grads, float(th.stack(squared).sum())  # one host sync per iteration, for the threshold
 
     # -- inference ------------------------------------------------------------------------------------
 
