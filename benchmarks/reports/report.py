@@ -24,7 +24,7 @@ import numpy as np
 from benchmarks.harness import store
 from benchmarks.harness.machine import describe_commit, describe_machine
 from benchmarks.harness.store import JobRecords
-from benchmarks.reports import ch4_report, ch5_report
+from benchmarks.reports import ch4_report, ch5_report, ch61_report
 from benchmarks.reports.claims import Verdict, claims_markdown, evaluate
 from benchmarks.reports.stats import BOOTSTRAP_REPS, interval, mean_std
 
@@ -338,8 +338,10 @@ def plot_curves(by_task: dict[str, list[JobRecords]], path: Path, title: str) ->
 
 def write_claims(results_dir: Path, profile: str) -> tuple[Path, list[Verdict]]:
     """Write ``<results>/claims-<profile>.md`` from every suite's jobs under ``profile``."""
-    verdicts = evaluate(store.load_results(results_dir, None, profile)) + ch4_report.verdicts(
-        results_dir, profile
+    verdicts = (
+        evaluate(store.load_results(results_dir, None, profile))
+        + ch4_report.verdicts(results_dir, profile)
+        + ch61_report.verdicts(results_dir, profile)
     )
     verdicts += ch5_report.verdicts(results_dir, profile)
     path = Path(results_dir) / f"claims-{profile}.md"
@@ -356,6 +358,8 @@ def write_report(results_dir: Path, suite: str, profile: str) -> tuple[Path, Pat
         return ch4_report.write_report(results_dir, profile)
     if suite == "ch5":
         return ch5_report.write_report(results_dir, profile)
+    if suite == "ch61":
+        return ch61_report.write_report(results_dir, profile)
     jobs = store.load_results(results_dir, suite, profile)
     by_task: dict[str, list[JobRecords]] = defaultdict(list)
     for j in jobs:
@@ -373,4 +377,5 @@ def available(results_dir: Path) -> list[tuple[str, str]]:
     pairs = {(p.parents[3].name, p.parents[2].name) for p in Path(results_dir).glob("*/*/*/*/seed*.jsonl")}
     pairs |= {("ch4", p.parent.name) for p in Path(results_dir).glob(f"ch4/*/{ch4_report.RESULTS_NAME}")}
     pairs |= {("ch5", p.parent.name) for p in Path(results_dir).glob("ch5/*/seed*.json")}
+    pairs |= {("ch61", p.parents[1].name) for p in Path(results_dir).glob("ch61/*/*/seed*.json")}
     return sorted(pairs)

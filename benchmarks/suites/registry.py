@@ -23,8 +23,9 @@ class Suite:
     :param kind: ``"jobs"`` (one results file per task x algorithm x seed), ``"throughput"`` (the
         measurements of :mod:`benchmarks.studies.throughput_suite`, one results file per profile),
         ``"batched"`` (:mod:`benchmarks.suites.ch4`: all agents as one tensor program, one ``results.json``
-        per profile) or ``"observers"`` (:mod:`benchmarks.suites.ch5`: the simulated observers, one
-        ``seed<k>.json`` per seed).
+        per profile), ``"observers"`` (:mod:`benchmarks.suites.ch5`: the simulated observers, one
+        ``seed<k>.json`` per seed) or ``"ch61"`` (:mod:`benchmarks.suites.ch61`: one ``seed<k>.json`` per
+        variant and seed).
     """
 
     name: str
@@ -123,6 +124,16 @@ SUITES: dict[str, Suite] = {
             algorithms=("expected_information", "predictive", "uncertainty", "random"),
             seeds=tuple(range(30)),  # a seed costs seconds; settings were chosen on seeds 100-102
             kind="observers",
+        ),
+        Suite(
+            "ch61",
+            "thesis §6.1.4: hybrid vs standard predictive coding on 8x8 digits, fixed and adaptive "
+            "iterations, a mid-run shift, small training sets (writes results/ch61/<profile>/<variant>/"
+            "seed<k>.json; claims 14-17; --task picks variants)",
+            tasks=(),
+            algorithms=("hpc", "pc", "hpc-10", "pc-10", "hpc-adaptive", "hpc-n100", "hpc-n500", "hpc-n1000"),
+            seeds=(0, 1, 2),
+            kind="ch61",
         ),
     )
 }
