@@ -1,0 +1,102 @@
+"""Expected free energy over a whole horizon: the backward recursion of sophisticated inference.
+
+Thesis ch. 4 scores enumerated action sequences (:func:`aif_core.discrete.efe_terms`), whose number grows as
+U^L. Sophisticated inference (Friston et al. 2021, "Sophisticated inference", Neural Computation 33)
+instead defines the expected free energy of an action as its own one-step terms plus the expected free
+energy of the best next action, which on a fully observed (identity-likelihood) model is a backward
+recursion over states of the learned Dirichlet model. Written as values (-G, larger is better):
+
+    q_1(s, u) = c(s, u)
+    q_h(s, u) = c(s, u) + discount * sum_s' E[theta]^u[s', s] max_u' q_{h-1}(s', u')
+
+with the one-step value of eq. 4.14 taken from state s,
+
+    c(s, u) = instrumental_weight * r(s, u) + novelty_weight * sum_s' E[theta]^u[s', s] W^u[s', s],
+
+where r(s, u) is the instrumental value (a learned mean reward, or the preferences
+sum_s' E[theta]^u[s', s] sum_o A[o, s'] rho[o] of eq. 4.12) and W the novelty weights of eq. 4.13, so the
+novelty of (s, u) is eq. 4.13 with one-hot beliefs s_t = e_s. The inner rule is a hard max over the next
+action (the precision -> inf limit of sophisticated inference's softmax-weighted expectation); the first
+action is then chosen by phi_u = softmax(gamma * q) as in eq. 4.10. At h = 1 the recursion is the thesis'
+one-step -G; with ``novelty_weight = 0`` and ``discount < 1`` its limit is value iteration's fixed point.
+
+Every tensor may carry leading batch axes: concentrations (..., U, S, S) with columns ``b[..., u, :, s]``
+over the next state, values (..., U, S), state values (..., S).
+"""
+
+from __future__ import annotations
+
+import torch as th
+
+from aif_core.discrete import dirichlet_mean, novelty_weights
+
+
+def transition_novelty(b: th.Tensor) -> th.Tensor:
+    """Novelty of every (state, action): sum_s' E[theta]^u[s', s] W^u[s', s] (eq. 4.13 from s_t = e_s).
+
+    For a column with K non-zero concentrations summing to alpha_0 this is (K - 1) / alpha_0, so it fades
+    as the transition is counted.
+
+    :param b: transition concentrations (..., U, S, S).
+    :return: (..., U, S).
+    """
+    return (dirichlet_mean(b) * novelty_weights(b)).sum(-2)
+
+
+def preference_value(transitions: th.Tensor, likelihood: th.Tensor, log_preferences: th.Tensor) -> th.Tensor:
+    """Instrumental value of every (state, action) under preferences over observations (eq. 4.12 from
+    s_t = e_s): sum_s' P(s' | s, u) sum_o A[o, s'] rho[o].
+
+    :param transitions: P(s' | s, u) as (..., U, S, S).
+    :param likelihood: P(o | s) as (O, S).
+    :param log_preferences: rho = ln P(o), (O,).
+    :return: (..., U, S).
+    """
+    return th.einsum("...uij,i->...uj", transitions, likelihood.T @ log_preferences)
+
+
+def backup(transitions: th.Tensor, step_value: th.Tensor, value: th.Tensor, discount: float) -> th.Tensor:
+    """One step of the recursion: q(s, u) = c(s, u) + discount * sum_s' P(s' | s, u) v(s').
+
+    :param transitions: P(s' | s, u) as (..., U, S, S).
+    :param step_value: c(s, u), (..., U, S).
+    :param value: v(s') = max_u' q(s', u') of the next step, (..., S).
+    :param discount: weight of the next step's value (1 in the thesis' sums; < 1 for an unbounded horizon).
+    :return: q (..., U, S).
+    """
+    return step_value + discount * th.einsum("...uij,...i->...uj", transitions, value)
+
+
+def recursive_efe(
+    transitions: th.Tensor,
+    step_value: th.Tensor,
+    horizon: int,
+    discount: float = 1.0,
+    value: th.Tensor | None = None,
+    tolerance: float = 0.0,
+) -> tuple[th.Tensor, th.Tensor, int]:
+    """-G of every (state, first action) over ``horizon`` steps by the backward recursion (module note).
+
+    With a ``value`` from an earlier plan the recursion continues from it (a warm start: the model changed
+    little, so a few backups bring it back to the fixed point); the loop stops early once no state value
+    moves by more than ``tolerance``.
+
+    :param transitions: P(s' | s, u) as (..., U, S, S) (the Dirichlet means).
+    :param step_value: c(s, u) as (..., U, S).
+    :param horizon: the most backups (the look-ahead, in steps, from ``value = 0``).
+    :param discount: weight of each further step.
+    :param value: state values (..., S) to continue from, or None for 0 (a plan of exactly ``horizon``).
+    :param tolerance: stop when max |v_h - v_{h-1}| <= tolerance (0: run every backup).
+    :return: q (..., U, S), v = max_u q (..., S) and the number of backups run.
+    """
+    if horizon < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon}")
+    v = th.zeros_like(step_value[..., 0, :]) if value is None else value
+    for h in range(1, horizon + 1):
+        q = backup(transitions, step_value, v, discount)
+        v_next = q.amax(-2)
+        converged = bool((v_next - v).abs().max() <= tolerance)
+        v = v_next
+        if converged:
+            break
+    return q, v, h
