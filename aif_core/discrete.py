@@ -88,7 +88,7 @@ def transition_log_prior(b: th.Tensor, belief: th.Tensor, action: th.Tensor) -> 
     :return: log prior over the current state (N, S).
     """
     cols = (belief.sum(0) > 0).nonzero().squeeze(-1)  # states with belief mass (one when one-hot)
-    log_b = dirichlet_expected_log(b[th.arange(action.shape[0]), action][..., cols])
+    log_b = dirichlet_expected_log(b[..., cols][th.arange(action.shape[0]), action])
     return th.einsum("nij,nj->ni", log_b, belief[:, cols])
 
 

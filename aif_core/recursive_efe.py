@@ -64,7 +64,8 @@ def backup(transitions: th.Tensor, step_value: th.Tensor, value: th.Tensor, disc
     :param discount: weight of the next step's value (1 in the thesis' sums; < 1 for an unbounded horizon).
     :return: q (..., U, S).
     """
-    return step_value + discount * th.einsum("...uij,...i->...uj", transitions, value)
+    # A batched vector-matrix product (BLAS gemv); the equivalent einsum is several times slower on CPU.
+    return step_value + discount * (value[..., None, None, :] @ transitions).squeeze(-2)
 
 
 def recursive_efe(
@@ -92,11 +93,12 @@ def recursive_efe(
     if horizon < 1:
         raise ValueError(f"horizon must be >= 1, got {horizon}")
     v = th.zeros_like(step_value[..., 0, :]) if value is None else value
-    for h in range(1, horizon + 1):
+    backups = 0
+    while backups < horizon:
         q = backup(transitions, step_value, v, discount)
-        v_next = q.amax(-2)
+        v_next, backups = q.amax(-2), backups + 1
         converged = bool((v_next - v).abs().max() <= tolerance)
         v = v_next
         if converged:
             break
-    return q, v, h
+    return q, v, backups

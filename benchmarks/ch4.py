@@ -314,12 +314,14 @@ def run_suite(
 ) -> int:
     """``python -m benchmarks run --suite ch4 [--task chemotaxis toy_text toy_text:taxi ...]``: the
     chemotaxis experiments (seed 0 by default) into ``<results>/ch4/<profile>/results.json`` and the
-    toy-text comparison of :mod:`benchmarks.toy_text` (seeds 0-2) into ``toy_text-<task>.json``; returns the
+    toy-text comparison of :mod:`benchmarks.toy_text` (seeds 0-4) into ``toy_text-<task>.json``; returns the
     exit status."""
     if profile not in PROFILE_AGENTS:
         print(f"the ch4 suite has profiles {', '.join(PROFILE_AGENTS)}, not {profile!r}")
         return 2
-    known = {"chemotaxis", "toy_text", "toy_text:frozenlake8x8", "toy_text:taxi"}
+    from benchmarks.toy_text import TASKS, run_toy_text, write_report
+
+    known = {"chemotaxis", "toy_text", *(f"toy_text:{t}" for t in TASKS)}
     unknown = sorted(set(parts or ()) - known)
     if unknown:
         print(f"the ch4 suite has the parts chemotaxis and toy_text (or toy_text:<task>), not {unknown}")
@@ -344,9 +346,7 @@ def run_suite(
         print(f"wrote {out / 'results.json'} in {res['wall_seconds']:.1f}s", flush=True)
     toy = [p.removeprefix("toy_text:") for p in parts or ("toy_text",) if p.startswith("toy_text")]
     if toy:
-        from benchmarks.toy_text import TASKS, run_toy_text
-
         tasks = tuple(t for t in TASKS if "toy_text" in toy or t in toy)
-        run_toy_text(out, tuple(seeds or ((0,) if small else (0, 1, 2))), 300 if small else None, tasks)
-        print(f"wrote {', '.join(f'toy_text-{t}.json' for t in tasks)} in {out}", flush=True)
+        run_toy_text(out, tuple(seeds or ((0,) if small else (0, 1, 2, 3, 4))), 300 if small else None, tasks)
+        print(f"wrote {', '.join(f'toy_text-{t}.json' for t in tasks)} and {write_report(out)}", flush=True)
     return 0

@@ -253,15 +253,9 @@ def write_report(results_dir: Path, profile: str) -> tuple[Path, Path, str]:
     lines += ["", f"![figures]({FIGURE_NAME})", ""]
     from benchmarks import toy_text
 
-    toy = toy_text.load(out)
+    toy = toy_text.write_report(out)
     if toy:
-        lines += [
-            "## DiscreteAIF vs DQN and PPO on toy-text tasks",
-            "",
-            " ".join(toy_text.__doc__.split()),
-            "",
-        ]
-        lines += [toy_text.markdown(toy)]
+        lines += ["## DiscreteAIF vs DQN and PPO on toy-text tasks", "", toy.read_text()]
     text = "\n".join(lines)
     (out / REPORT_NAME).write_text(text)
     plot(res, out / FIGURE_NAME)

@@ -24,7 +24,13 @@ _POLICY_ARGUMENTS = (
     "discretizer",
     "strategy",
     "instrumental_weight",
+    "planner",
     "policy_len",
+    "horizon",
+    "discount",
+    "sweeps",
+    "tolerance",
+    "novelty_scale",
     "precision",
     "n_states",
     "likelihood",
@@ -53,7 +59,9 @@ class DiscreteAIF(BaseAlgorithm):
     transitions, actions from softmax(-G) with G the expected free energy of eq. 4.11-4.14.
 
     Each step: infer the state (eq. 4.7-4.8), learn the transition just made (eq. 4.9, rate ``learning_rate``
-    = xi), score every enumerated policy by novelty and instrumental value, act. There are no gradient
+    = xi), score every action by novelty and instrumental value over the whole horizon (the recursion of
+    :mod:`aif_core.recursive_efe`, continued from the previous step's plan) or over the enumerated
+    policies of ``policy_len`` steps, act. There are no gradient
     steps: learning is the Dirichlet update. ``DiscreteAIF("MlpPolicy", env)`` and ``DiscreteAIF(env)``
     both work. :func:`aif_core.discrete.prune` reduces a learned model (eq. 4.18).
 
@@ -63,14 +71,29 @@ class DiscreteAIF(BaseAlgorithm):
     :param learning_rate: Dirichlet learning rate xi (thesis 0.001 with random priors near 1; 1.0 counts
         transitions).
     :param instrumental_weight: delta, the weight of instrumental value (eq. 4.14; thesis 1/10).
-    :param policy_len: length of the enumerated action sequences (1: the thesis' one-step look-ahead).
-    :param precision: inverse temperature of phi_u = softmax(-G) (eq. 4.10).
+    :param planner: "recursive" (default): -G of each action over the whole horizon by the backward
+        recursion of sophisticated inference (:func:`aif_core.recursive_efe.recursive_efe`), replanned
+        after every step from the previous values; "enumerate": every action sequence of ``policy_len``
+        steps, the thesis' ch. 4 setting.
+    :param policy_len: length of the enumerated action sequences (1: the thesis' one-step look-ahead);
+        "enumerate" only.
+    :param horizon: "recursive": None plans without end (discounted, continuing from the previous plan);
+        an int H plans exactly H steps afresh after every step.
+    :param discount: "recursive": weight of each further step (< 1 when ``horizon`` is None).
+    :param sweeps: "recursive" with ``horizon=None``: at most this many backups per env step.
+    :param tolerance: the backups of a step stop once no state value moves by more than this.
+    :param novelty_scale: factor on novelty's weight; None: 0.1 / (S - 1) when "recursive" (a
+        transition's novelty (S - 1) / alpha_0 becomes 0.1 / alpha_0), 1 when "enumerate".
+    :param precision: inverse temperature of phi_u = softmax(-G) (eq. 4.10), math.inf for the argmax;
+        None: inf when "recursive", 1 when "enumerate".
     :param n_states: hidden states; None: one per observation with the identity likelihood.
     :param likelihood: known P(o | s) as an (O, S) array, None (identity) or "learn" (Dirichlet).
-    :param prior_concentration: initial concentration of every Dirichlet entry.
+    :param prior_concentration: initial concentration of every Dirichlet entry; None: 1 / S when
+        "recursive" (one pseudo-count per column), 1 when "enumerate".
     :param random_prior: initial concentrations uniform in (0, prior_concentration), as in the thesis.
     :param log_preferences: rho = ln P(o) over observations, or None to learn it as the mean reward on
-        arriving at each observation (instrumental value is then the expected reward).
+        arriving at each observation ("enumerate") or of each (state, action) ("recursive"); instrumental
+        value is then the expected reward.
     :param absorbing_terminals: on termination (not truncation) also learn that the terminal observation is
         absorbing under every action, as in an MDP, so that its transitions are not forever novel (without
         it, unvisitable exits from goals and holes keep an epistemic value that attracts the agent).
@@ -95,11 +118,17 @@ class DiscreteAIF(BaseAlgorithm):
         strategy: str = "efe",
         learning_rate: float = 1.0,
         instrumental_weight: float = 1.0,
+        planner: str = "recursive",
         policy_len: int = 1,
-        precision: float = 1.0,
+        horizon: int | None = None,
+        discount: float = 0.99,
+        sweeps: int = 8,
+        tolerance: float = 1e-6,
+        novelty_scale: float | None = None,
+        precision: float | None = None,
         n_states: int | None = None,
         likelihood: np.ndarray | str | None = None,
-        prior_concentration: float = 1.0,
+        prior_concentration: float | None = None,
         random_prior: bool = False,
         log_preferences: np.ndarray | None = None,
         absorbing_terminals: bool = True,
@@ -139,7 +168,9 @@ class DiscreteAIF(BaseAlgorithm):
             supported_action_spaces=(spaces.Discrete,),
         )
         self.strategy, self.instrumental_weight = strategy, instrumental_weight
-        self.policy_len, self.precision = policy_len, precision
+        self.planner, self.policy_len, self.horizon = planner, policy_len, horizon
+        self.discount, self.sweeps, self.tolerance = discount, sweeps, tolerance
+        self.novelty_scale, self.precision = novelty_scale, precision
         self.n_states, self.likelihood = n_states, likelihood
         self.prior_concentration, self.random_prior = prior_concentration, random_prior
         self.log_preferences, self.discretizer = log_preferences, discretizer
@@ -215,6 +246,8 @@ class DiscreteAIF(BaseAlgorithm):
                 if self.absorbing_terminals:
                     ended = [d and not i.get("TimeLimit.truncated", False) for d, i in zip(dones, infos)]
                     policy.learn_absorbing(belief, lr, th.as_tensor(ended, dtype=th.bool))
+                if policy.recursive:
+                    policy.plan()
                 new_idx = policy.observation_index(new_obs)
                 done = th.as_tensor(dones, dtype=th.bool)
                 self._beliefs = th.where(done[:, None], policy.infer(new_idx, None, None), belief)

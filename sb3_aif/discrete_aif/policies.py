@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -18,14 +19,18 @@ from aif_core.discrete import (
     enumerate_policies,
     infer_states,
     likelihood_increment,
+    novelty_weights,
     select_actions,
     strategy_weights,
     transition_increment,
     transition_log_prior,
 )
+from aif_core.recursive_efe import preference_value, recursive_efe, transition_novelty
 
 #: ``discretizer(observation) -> int`` in [0, n_observations) for one (non-vectorised) observation.
 Discretizer = Callable[[Any], int]
+#: How -G is computed: the backward recursion (:mod:`aif_core.recursive_efe`) or enumerated policies.
+PLANNERS = ("recursive", "enumerate")
 
 
 class DiscreteAIFPolicy(BasePolicy):
@@ -42,14 +47,30 @@ class DiscreteAIFPolicy(BasePolicy):
     :param discretizer: maps one observation to its index, or None for Discrete observations.
     :param strategy: "efe", "instrumental", "epistemic" or "random" (§4.3.6).
     :param instrumental_weight: delta, the weight of instrumental value in EFE (eq. 4.14; thesis 1/10).
-    :param policy_len: steps of the enumerated policies (1 reproduces the thesis).
-    :param precision: inverse temperature of phi_u = softmax(-G) (eq. 4.10).
+    :param planner: "recursive": -G of each action over the whole horizon by the backward recursion of
+        :mod:`aif_core.recursive_efe`, on the Dirichlet means from each state; "enumerate": every action
+        sequence of ``policy_len`` steps (the thesis' ch. 4 setting).
+    :param policy_len: steps of the enumerated policies (1 reproduces the thesis); "enumerate" only.
+    :param horizon: "recursive" only: None plans without end, discounted, continuing each plan from the
+        previous values (at most ``sweeps`` backups per step); an int H plans exactly H steps afresh.
+    :param discount: "recursive" only: weight of each further step of the recursion.
+    :param sweeps: "recursive" with ``horizon=None``: backups per replanning (they stop early once no value
+        moves by more than ``tolerance``).
+    :param tolerance: see ``sweeps``.
+    :param novelty_scale: factor on the novelty weight of the strategy; None: 0.1 / (S - 1) when
+        "recursive" (the novelty (S - 1) / alpha_0 of a transition is then 0.1 / alpha_0), 1 when
+        "enumerate".
+    :param precision: inverse temperature of phi_u = softmax(-G) (eq. 4.10); math.inf takes the argmax;
+        None: inf when "recursive", 1 when "enumerate".
     :param n_states: hidden states S; None: S = O with the identity likelihood (fully observed).
     :param likelihood: a known P(o | s) as an (O, S) array, None for the identity, or "learn".
-    :param prior_concentration: initial Dirichlet concentration of every entry.
+    :param prior_concentration: initial Dirichlet concentration of every entry; None: 1 / S when
+        "recursive" (one pseudo-count per column, so a few visits make the mean model sharp), 1 when
+        "enumerate".
     :param random_prior: draw the initial concentrations uniformly in (0, prior_concentration) (thesis
         §4.3.2 "randomly initialise"), instead of the constant.
-    :param log_preferences: rho = ln P(o) as an (O,) array, or None to learn it from rewards.
+    :param log_preferences: rho = ln P(o) as an (O,) array, or None to learn it from rewards: the mean reward
+        on arriving at each observation ("enumerate") or of each (state, action) ("recursive").
     """
 
     def __init__(
@@ -60,20 +81,40 @@ class DiscreteAIFPolicy(BasePolicy):
         discretizer: Discretizer | None = None,
         strategy: str = "efe",
         instrumental_weight: float = 1.0,
+        planner: str = "recursive",
         policy_len: int = 1,
-        precision: float = 1.0,
+        horizon: int | None = None,
+        discount: float = 0.99,
+        sweeps: int = 8,
+        tolerance: float = 1e-6,
+        novelty_scale: float | None = None,
+        precision: float | None = None,
         n_states: int | None = None,
         likelihood: np.ndarray | str | None = None,
-        prior_concentration: float = 1.0,
+        prior_concentration: float | None = None,
         random_prior: bool = False,
         log_preferences: np.ndarray | None = None,
     ) -> None:
         super().__init__(observation_space, action_space)
+        if planner not in PLANNERS:
+            raise ValueError(f"unknown planner {planner!r}; choose one of {', '.join(PLANNERS)}")
+        if horizon is not None and horizon < 1 or sweeps < 1:
+            raise ValueError(f"horizon and sweeps must be >= 1, got horizon={horizon}, sweeps={sweeps}")
+        if not 0.0 < discount <= 1.0 or (horizon is None and discount == 1.0):
+            raise ValueError(f"discount must be in (0, 1] and < 1 without a horizon, got {discount}")
+        recursive = self.recursive = planner == "recursive"
         self.n_observations, self.discretizer = n_observations, discretizer
-        self.strategy, self.policy_len, self.precision = strategy, policy_len, precision
-        self.weights = strategy_weights(strategy, instrumental_weight)
+        self.strategy, self.policy_len = strategy, policy_len
+        self.horizon, self.discount, self.sweeps, self.tolerance = horizon, discount, sweeps, tolerance
+        self.precision = (math.inf if recursive else 1.0) if precision is None else precision
         n_states = n_observations if n_states is None else n_states
         n_actions = int(action_space.n)
+        if novelty_scale is None:
+            novelty_scale = 0.1 / max(n_states - 1, 1) if recursive else 1.0
+        novelty_weight, instrumental_weight = strategy_weights(strategy, instrumental_weight)
+        self.weights = (novelty_weight * novelty_scale, instrumental_weight)
+        if prior_concentration is None:
+            prior_concentration = 1.0 / n_states if recursive else 1.0
         self.learn_likelihood = isinstance(likelihood, str)
         if self.learn_likelihood and likelihood != "learn":
             raise ValueError(f"likelihood must be an (O, S) array, None or 'learn', got {likelihood!r}")
@@ -104,6 +145,18 @@ class DiscreteAIFPolicy(BasePolicy):
         self.register_buffer("reward_count", th.zeros(n_observations, dtype=th.float64))
         self.register_buffer("given_preferences", rho)
         self.register_buffer("policies", enumerate_policies(n_actions, policy_len))
+        # The recursion's mean reward of each (state, action), its cached one-step model and its plan; the
+        # plan in float32, whose backups run about 4x faster than float64's on CPU (Taxi's 6 x 500 x 500).
+        self.register_buffer("action_reward_sum", th.zeros(n_actions, n_states, dtype=th.float64))
+        self.register_buffer("action_reward_count", th.zeros(n_actions, n_states, dtype=th.float64))
+        self.register_buffer("transitions", dirichlet_mean(self.b).float())
+        self.register_buffer("step_value", th.zeros(n_actions, n_states))
+        self.register_buffer("value", th.zeros(n_states))
+        self.register_buffer("terminal", th.zeros(n_states, dtype=th.bool))
+        self.register_buffer("q", th.zeros(n_actions, n_states))
+        if recursive:
+            self.refresh()
+            self.plan()
 
     # --- the model --------------------------------------------------------------------------------------
     def likelihood(self) -> th.Tensor:
@@ -152,12 +205,23 @@ class DiscreteAIFPolicy(BasePolicy):
         :param mask: (N,) bool, envs whose transition counts (False after a reset: no transition).
         """
         weight = lr * mask.to(th.float64)
-        self.b.index_put_((action,), transition_increment(belief, prev_belief, weight, self.b[action]), True)
+        # Only the entries between states with belief mass change (one entry per env when fully observed).
+        rows, cols = ((x.sum(0) > 0).nonzero().squeeze(-1) for x in (belief, prev_belief))
+        index = (action[:, None, None], rows[None, :, None], cols[None, None, :])
+        increment = transition_increment(belief[:, rows], prev_belief[:, cols], weight, self.b[index])
+        self.b.index_put_(index, increment, True)
         if self.learn_likelihood:
             self.a += likelihood_increment(belief, obs, weight, self.a).sum(0)
         if self.learn_preferences:
             self.reward_sum.index_add_(0, obs[mask], reward[mask].to(th.float64))
             self.reward_count.index_add_(0, obs[mask], th.ones_like(reward[mask], dtype=th.float64))
+        if self.recursive:
+            seen = prev_belief * mask[:, None].to(th.float64)  # (N, S): the states each action was taken in
+            self.action_reward_sum.index_put_((action,), seen * reward[:, None].to(th.float64), True)
+            self.action_reward_count.index_put_((action,), seen, True)
+            touched = th.zeros_like(self.step_value, dtype=th.bool)
+            touched[action] = seen > 0
+            self.refresh(touched)
 
     def learn_absorbing(self, belief: th.Tensor, lr: float, mask: th.Tensor) -> None:
         """Learn s -> s under every action for the envs in ``mask`` (a terminal observation is absorbing).
@@ -173,9 +237,65 @@ class DiscreteAIFPolicy(BasePolicy):
             self.b[u] += transition_increment(
                 belief, belief, lr, self.b[u].expand(belief.shape[0], -1, -1)
             ).sum(0)
+        if self.recursive:
+            ended = belief.sum(0) > 0
+            self.terminal |= ended
+            self.refresh(ended.expand_as(self.step_value))
+
+    # --- the recursion's plan ---------------------------------------------------------------------------
+    def refresh(self, touched: th.Tensor | None = None) -> None:
+        """Recompute the mean transitions and one-step values c(s, u) of the (action, state) columns in
+        ``touched`` ((U, S) bool; None: all), the only ones a step's counts change (all of them when the
+        likelihood is learned).
+
+        c(s, u) = delta * r(s, u) + novelty weight * novelty (eq. 4.12-4.14 from s_t = e_s, see
+        :mod:`aif_core.recursive_efe`); r is the mean reward of (s, u) or, with given preferences, their
+        expected value; the likelihood's novelty sum_o A W_A enters per next state.
+        """
+        if touched is None or self.learn_likelihood:
+            touched = th.ones_like(self.step_value, dtype=th.bool)
+        u, s = touched.nonzero(as_tuple=True)
+        columns = self.b[u, :, s].T  # (S', K): one Dirichlet per touched column
+        trans = dirichlet_mean(columns)
+        self.transitions[u, :, s] = trans.T.to(self.transitions.dtype)
+        novelty_weight, instrumental_weight = self.weights
+        novelty = transition_novelty(columns)
+        if self.learn_likelihood:
+            novelty = novelty + trans.T @ (self.likelihood() * novelty_weights(self.a)).sum(0)
+        if self.learn_preferences:
+            reward = self.action_reward_sum[u, s] / self.action_reward_count[u, s].clamp(min=1.0)
+        else:
+            reward = preference_value(trans[None], self.likelihood(), self.given_preferences)[0]
+        # A terminal state ends the episode: nothing more to gain or learn there, though its learned
+        # self-transitions keep a novelty that would otherwise sum to novelty / (1 - discount).
+        value = instrumental_weight * reward + novelty_weight * novelty
+        self.step_value[u, s] = th.where(self.terminal[s], th.zeros_like(value), value).to(
+            self.step_value.dtype
+        )
+
+    def plan(self) -> None:
+        """-G of every (state, action): ``horizon`` backups afresh, or at most ``sweeps`` backups on from
+        the previous values (the model changed by one step's counts, so the plan stays near its fixed
+        point). States seen to terminate are worth 0 from then on."""
+        warm = self.horizon is None
+        self.q, self.value, _ = recursive_efe(
+            self.transitions,
+            self.step_value,
+            self.sweeps if warm else self.horizon,
+            self.discount,
+            self.value if warm else None,
+            self.tolerance if warm else 0.0,
+        )
 
     def action_probabilities(self, belief: th.Tensor) -> th.Tensor:
-        """phi_u (N, U): softmax of -G over the enumerated policies, marginalised on the first action."""
+        """phi_u (N, U) = softmax(precision * -G) (eq. 4.10): -G of each first action from the recursion's
+        plan, in expectation over the belief, or over the enumerated policies, marginalised on the first
+        action; the argmax (one-hot) at infinite precision."""
+        if self.recursive:
+            neg_efe = belief @ self.q.T.to(belief.dtype)
+            if math.isinf(self.precision):
+                return th.nn.functional.one_hot(neg_efe.argmax(-1), neg_efe.shape[-1]).to(belief.dtype)
+            return th.softmax(self.precision * neg_efe, -1)
         n = belief.shape[0]
         terms = efe_terms(
             belief,

@@ -52,9 +52,17 @@ def test_true_model_and_random_agents_match_the_world() -> None:
 
 
 def test_toy_text_runs_every_algorithm_at_equal_steps(tmp_path: Path) -> None:
-    from benchmarks.toy_text import ALGORITHMS, load, markdown, run_toy_text
+    from benchmarks.toy_text import ALGORITHMS, CHECKPOINTS, load, markdown, run_toy_text, write_report
 
-    records = run_toy_text(tmp_path, (0,), steps=150, tasks=("frozenlake8x8",), eval_episodes=2)
+    records = run_toy_text(tmp_path, (0,), steps=150, tasks=("cliffwalking",), eval_episodes=1)
     assert [r["algorithm"] for r in records] == list(ALGORITHMS) and {r["steps"] for r in records} == {150}
+    for r in records:
+        assert [s for s, _ in r["curve"]] == [15 * (k + 1) for k in range(CHECKPOINTS)]
+        reached = [s for s, v in r["curve"] if v >= r["threshold"]]
+        assert r["threshold_step"] == (reached[0] if reached else None)
     assert load(tmp_path) == records
-    assert "| frozenlake8x8 | discrete_aif | 150 | 1 |" in markdown(records)
+    assert run_toy_text(tmp_path, (0,), steps=150, tasks=("cliffwalking",)) == records  # resumed, not rerun
+    assert "| cliffwalking | discrete_aif | 150 | 1 |" in markdown(records)
+    report = write_report(tmp_path)
+    assert report is not None and "![learning curves](toy_text.png)" in report.read_text()
+    assert (tmp_path / "toy_text.png").stat().st_size > 10_000

@@ -12,6 +12,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_aif  # noqa: F401  (registers the envs)
+from aif_core.recursive_efe import recursive_efe
 from sb3_aif import DiscreteAIF
 from sb3_aif.envs.chemotaxis import NEGATIVE, POSITIVE, RUN, TUMBLE, Chemotaxis
 
@@ -32,11 +33,14 @@ def test_bad_spaces_say_what_is_supported(env_id: str, message: str) -> None:
         DiscreteAIF(env_id)
 
 
-def test_epistemic_agent_learns_the_true_transitions() -> None:
+@pytest.mark.parametrize("planner", ["enumerate", "recursive"])
+def test_epistemic_agent_learns_the_true_transitions(planner: str) -> None:
     env = _lake()
-    model = DiscreteAIF(env, strategy="epistemic", seed=0).learn(800)
+    model = DiscreteAIF(env, strategy="epistemic", planner=planner, seed=0)
+    prior = model.policy.b.clone()
+    model.learn(800)
     p = env.unwrapped.P
-    learned = (model.policy.b - 1.0).numpy()  # counts on top of the flat prior of 1
+    learned = (model.policy.b - prior).numpy()  # counts on top of the flat prior
     checked = 0
     for s, actions in p.items():
         for a, outcomes in actions.items():
@@ -62,7 +66,7 @@ def _reaches_goal(model: DiscreteAIF, start: int, steps: int = 3) -> bool:
 
 
 def test_efe_agent_reaches_the_goal_within_its_horizon_after_learning() -> None:
-    untrained = DiscreteAIF(_lake(), policy_len=3, instrumental_weight=10.0, seed=0)
+    untrained = DiscreteAIF(_lake(), planner="enumerate", policy_len=3, instrumental_weight=10.0, seed=0)
     starts = (10, 13, 14)  # two or three steps from the goal: within the 3-step policies
     assert not all(_reaches_goal(untrained, s) for s in starts)
     model = untrained.learn(1500)
@@ -79,15 +83,58 @@ def test_sb3_plumbing(tmp_path: Path) -> None:
     model = DiscreteAIF("MlpPolicy", venv, strategy="random", absorbing_terminals=False, seed=1)
     model.learn(200, callback=Count(), progress_bar=True)
     assert model.num_timesteps == 60  # the callback stopped it
-    # One count per transition; the step on which the callback stops is not learned (as in SB3).
-    assert float(model.policy.b.sum()) == pytest.approx(4 * 16 * 16 + 58)
+    # One count per transition on a prior of 1/S per entry; the step on which the callback stops is not
+    # learned (as in SB3).
+    assert float(model.policy.b.sum()) == pytest.approx(4 * 16 + 58)
     model.save(tmp_path / "m")
     loaded = DiscreteAIF.load(tmp_path / "m", env=venv)
     assert th.equal(loaded.policy.b, model.policy.b) and loaded.strategy == "random"
+    assert th.equal(loaded.policy.q, model.policy.q)
     actions, (belief, last) = loaded.predict(np.array([0, 5]), deterministic=True)
     assert actions.shape == (2,) and belief.shape == (2, 16) and np.array_equal(last, actions)
     same = [DiscreteAIF(_lake(), seed=3).learn(50).policy.b for _ in range(2)]
     assert th.equal(*same)
+
+
+def test_recursive_agent_plans_past_any_enumerated_horizon() -> None:
+    """The goal of the 4x4 lake is 6 steps from the start; the recursion finds the way once it has learned
+    the lake, with its default settings."""
+    model = DiscreteAIF(_lake(), seed=0)
+    assert not _reaches_goal(model, 0, steps=6)
+    model.learn(1000)
+    assert _reaches_goal(model, 0, steps=6)
+    assert model.policy.terminal[15] and model.policy.value[15] == 0.0  # the goal ends episodes: worth 0
+
+
+def test_incremental_plan_equals_a_plan_from_scratch() -> None:
+    """The columns refreshed after each step and the warm-started plan equal a full recomputation on the
+    learned model, and ``horizon=H`` plans exactly H steps."""
+    env = gym.make("FrozenLake-v1", map_name="4x4")  # slippery: three successors per move
+    model = DiscreteAIF(env, seed=1).learn(600)
+    policy = model.policy
+    transitions, step_value = policy.transitions.clone(), policy.step_value.clone()
+    policy.refresh()
+    assert th.allclose(policy.transitions, transitions) and th.allclose(policy.step_value, step_value)
+    for _ in range(500):
+        policy.plan()
+    q, _, _ = recursive_efe(transitions, step_value, 10_000, policy.discount, tolerance=1e-12)
+    assert th.allclose(policy.q, q, rtol=1e-4, atol=1e-6)
+    fixed = DiscreteAIF(env, horizon=3, discount=1.0, seed=1).learn(300).policy
+    q3, _, _ = recursive_efe(fixed.transitions, fixed.step_value, 3, 1.0)
+    assert th.allclose(fixed.q, q3)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"planner": "tree"}, "unknown planner 'tree'"),
+        ({"discount": 1.0}, "< 1 without a horizon"),
+        ({"horizon": 0}, "horizon and sweeps must be >= 1"),
+    ],
+)
+def test_bad_planner_settings_raise(kwargs: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        DiscreteAIF(_lake(), **kwargs)
 
 
 def test_discretizer_and_shorthand() -> None:
