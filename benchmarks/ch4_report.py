@@ -256,6 +256,7 @@ def write_report(results_dir: Path, profile: str) -> tuple[Path, Path, str]:
     toy = toy_text.write_report(out)
     if toy:
         lines += ["## DiscreteAIF vs DQN and PPO on toy-text tasks", "", toy.read_text()]
+        lines += ["![toy-text learning curves](toy_text.png)", ""]
     text = "\n".join(lines)
     (out / REPORT_NAME).write_text(text)
     plot(res, out / FIGURE_NAME)

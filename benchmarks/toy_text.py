@@ -26,12 +26,12 @@ from sb3_aif import DiscreteAIF
 
 #: task -> (gymnasium id, make kwargs, env steps of every run, threshold on the mean evaluation return).
 #: FrozenLake's 0.7 is a success rate (the optimal policy of the slippery 8x8 lake succeeds in about 0.65
-#: of its 200-step episodes); Taxi's 0 is a positive-return delivery; CliffWalking's -13 is the optimal
-#: return.
+#: of its 100-step episodes); Taxi's 0 is a positive-return delivery; CliffWalking's -13 is the optimal
+#: return, and its episodes, which have no time limit of their own, end after 200 steps (as Taxi's).
 TASKS: dict[str, tuple[str, dict[str, Any], int, float]] = {
     "frozenlake8x8": ("FrozenLake-v1", {"map_name": "8x8"}, 6_000, 0.7),
     "taxi": ("Taxi-v4", {}, 8_000, 0.0),
-    "cliffwalking": ("CliffWalking-v1", {}, 2_000, -13.0),
+    "cliffwalking": ("CliffWalking-v1", {"max_episode_steps": 200}, 2_000, -13.0),
 }
 ALGORITHMS = ("discrete_aif", "dqn", "ppo")
 #: Evaluations per run (the learning curve's points after the start).
@@ -203,7 +203,8 @@ def plot(records: list[dict], path: Path) -> None:
 
 
 def write_report(out: Path) -> Path | None:
-    """Write ``toy_text.md`` and ``toy_text.png`` in ``out`` from its records; None without records."""
+    """Write ``toy_text.md`` (the table, without the figure, so that pages elsewhere can include it) and
+    ``toy_text.png`` in ``out`` from its records; None without records."""
     from benchmarks.report import _commit_name, _machine_line
 
     records = load(out)
@@ -219,7 +220,7 @@ def write_report(out: Path) -> Path | None:
             f"{', '.join(sorted({_commit_name(r['commit']) for r in records}))}; "
             f"{_machine_line(records[0]['machine'])}.",
             "",
-            markdown(records, "toy_text.png"),
+            markdown(records),
         ]
     )
     (out / "toy_text.md").write_text(text)

@@ -74,9 +74,9 @@ class DiscreteAIF(BaseAlgorithm):
     :param planner: "recursive" (default): -G of each action over the whole horizon by the backward
         recursion of sophisticated inference (:func:`aif_core.recursive_efe.recursive_efe`), replanned
         after every step from the previous values; "enumerate": every action sequence of ``policy_len``
-        steps, the thesis' ch. 4 setting.
-    :param policy_len: length of the enumerated action sequences (1: the thesis' one-step look-ahead);
-        "enumerate" only.
+        steps, the thesis' ch. 4 setting; None: "enumerate" when ``policy_len`` is given, else "recursive".
+    :param policy_len: length of the enumerated action sequences (1, the default, is the thesis' one-step
+        look-ahead); "enumerate" only.
     :param horizon: "recursive": None plans without end (discounted, continuing from the previous plan);
         an int H plans exactly H steps afresh after every step.
     :param discount: "recursive": weight of each further step (< 1 when ``horizon`` is None).
@@ -118,8 +118,8 @@ class DiscreteAIF(BaseAlgorithm):
         strategy: str = "efe",
         learning_rate: float = 1.0,
         instrumental_weight: float = 1.0,
-        planner: str = "recursive",
-        policy_len: int = 1,
+        planner: str | None = None,
+        policy_len: int | None = None,
         horizon: int | None = None,
         discount: float = 0.99,
         sweeps: int = 8,

@@ -49,8 +49,10 @@ class DiscreteAIFPolicy(BasePolicy):
     :param instrumental_weight: delta, the weight of instrumental value in EFE (eq. 4.14; thesis 1/10).
     :param planner: "recursive": -G of each action over the whole horizon by the backward recursion of
         :mod:`aif_core.recursive_efe`, on the Dirichlet means from each state; "enumerate": every action
-        sequence of ``policy_len`` steps (the thesis' ch. 4 setting).
-    :param policy_len: steps of the enumerated policies (1 reproduces the thesis); "enumerate" only.
+        sequence of ``policy_len`` steps (the thesis' ch. 4 setting); None: "enumerate" when
+        ``policy_len`` is given, else "recursive".
+    :param policy_len: steps of the enumerated policies (1, the default, reproduces the thesis);
+        "enumerate" only.
     :param horizon: "recursive" only: None plans without end, discounted, continuing each plan from the
         previous values (at most ``sweeps`` backups per step); an int H plans exactly H steps afresh.
     :param discount: "recursive" only: weight of each further step of the recursion.
@@ -81,8 +83,8 @@ class DiscreteAIFPolicy(BasePolicy):
         discretizer: Discretizer | None = None,
         strategy: str = "efe",
         instrumental_weight: float = 1.0,
-        planner: str = "recursive",
-        policy_len: int = 1,
+        planner: str | None = None,
+        policy_len: int | None = None,
         horizon: int | None = None,
         discount: float = 0.99,
         sweeps: int = 8,
@@ -96,6 +98,11 @@ class DiscreteAIFPolicy(BasePolicy):
         log_preferences: np.ndarray | None = None,
     ) -> None:
         super().__init__(observation_space, action_space)
+        if planner is None:
+            planner = "recursive" if policy_len is None else "enumerate"
+        if planner == "recursive" and policy_len is not None:
+            raise ValueError("policy_len sets the enumerated policies; pass planner='enumerate' with it")
+        policy_len = 1 if policy_len is None else policy_len
         if planner not in PLANNERS:
             raise ValueError(f"unknown planner {planner!r}; choose one of {', '.join(PLANNERS)}")
         if horizon is not None and horizon < 1 or sweeps < 1:
@@ -276,7 +283,7 @@ class DiscreteAIFPolicy(BasePolicy):
     def plan(self) -> None:
         """-G of every (state, action): ``horizon`` backups afresh, or at most ``sweeps`` backups on from
         the previous values (the model changed by one step's counts, so the plan stays near its fixed
-        point). States seen to terminate are worth 0 from then on."""
+        point). States seen to terminate have one-step values of 0 from then on."""
         warm = self.horizon is None
         self.q, self.value, _ = recursive_efe(
             self.transitions,

@@ -64,5 +64,5 @@ def test_toy_text_runs_every_algorithm_at_equal_steps(tmp_path: Path) -> None:
     assert run_toy_text(tmp_path, (0,), steps=150, tasks=("cliffwalking",)) == records  # resumed, not rerun
     assert "| cliffwalking | discrete_aif | 150 | 1 |" in markdown(records)
     report = write_report(tmp_path)
-    assert report is not None and "![learning curves](toy_text.png)" in report.read_text()
+    assert report is not None and "| cliffwalking | ppo | 150 | 1 |" in report.read_text()
     assert (tmp_path / "toy_text.png").stat().st_size > 10_000

@@ -103,7 +103,7 @@ def test_recursive_agent_plans_past_any_enumerated_horizon() -> None:
     assert not _reaches_goal(model, 0, steps=6)
     model.learn(1000)
     assert _reaches_goal(model, 0, steps=6)
-    assert model.policy.terminal[15] and model.policy.value[15] == 0.0  # the goal ends episodes: worth 0
+    assert model.policy.terminal[15] and (model.policy.step_value[:, 15] == 0.0).all()  # nothing to gain
 
 
 def test_incremental_plan_equals_a_plan_from_scratch() -> None:
@@ -130,11 +130,13 @@ def test_incremental_plan_equals_a_plan_from_scratch() -> None:
         ({"planner": "tree"}, "unknown planner 'tree'"),
         ({"discount": 1.0}, "< 1 without a horizon"),
         ({"horizon": 0}, "horizon and sweeps must be >= 1"),
+        ({"planner": "recursive", "policy_len": 3}, "pass planner='enumerate'"),
     ],
 )
 def test_bad_planner_settings_raise(kwargs: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         DiscreteAIF(_lake(), **kwargs)
+    assert DiscreteAIF(_lake(), policy_len=2).policy.recursive is False  # a policy length enumerates
 
 
 def test_discretizer_and_shorthand() -> None:
