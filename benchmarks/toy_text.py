@@ -64,14 +64,14 @@ class _Curve(BaseCallback):
     def __init__(self, make: Any, every: int, steps: int, episodes: int, seed: int) -> None:
         super().__init__()
         self.make, self.every, self.steps, self.episodes, self.seed = make, every, steps, episodes, seed
-        self.points: list[tuple[int, float]] = []
+        self.points: list[list[float]] = []  # [env steps, mean return], as the JSON record loads them
         self.eval_seconds = 0.0
 
     def _on_step(self) -> bool:
         if self.num_timesteps % self.every == 0:
             start = time.perf_counter()
             self.points.append(
-                (self.num_timesteps, evaluate(self.model, self.make(), self.episodes, self.seed))
+                [self.num_timesteps, evaluate(self.model, self.make(), self.episodes, self.seed)]
             )
             self.eval_seconds += time.perf_counter() - start
         return self.num_timesteps < self.steps
