@@ -95,7 +95,7 @@ def run_one(task: str, algorithm: str, seed: int, steps: int, eval_episodes: int
     return dict(
         task=task, algorithm=algorithm, seed=seed, steps=int(model.num_timesteps), learn_seconds=seconds,
         ms_per_step=1e3 * seconds / model.num_timesteps, train_episodes=len(train),
-        train_return=float(np.mean(train)) if train else float("nan"), curve=curve.points,
+        train_return=float(np.mean(train)) if train else None, curve=curve.points,
         eval_return=curve.points[-1][1], threshold=threshold, threshold_step=reached[0] if reached else None,
         commit=commit_info(), machine=machine_info(),
     )  # fmt: skip
@@ -141,8 +141,10 @@ def load(out: Path) -> list[dict]:
     return [r for path in sorted(out.glob("toy_text-*.json")) for r in json.loads(path.read_text())]
 
 
-def _pm(values: list[float]) -> str:
-    v = np.array(values, dtype=float)
+def _pm(values: list[float | None]) -> str:
+    v = np.array([x for x in values if x is not None], dtype=float)
+    if not len(v):
+        return "no episode ended"
     return f"{v.mean():.2f} ± {v.std(ddof=1) if len(v) > 1 else 0.0:.2f}"
 
 
