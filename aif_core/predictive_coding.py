@@ -23,6 +23,10 @@ import torch as th
 from torch import nn
 from torch.nn.utils.parametrizations import weight_norm
 
+#: The monotone safeguard's allowance for rounding: a step is refused where it raises an example's free
+#: energy by more than this many machine epsilons, relative.
+ROUNDING = 64
+
 
 @dataclass
 class Inference:
@@ -32,12 +36,15 @@ class Inference:
     :param iterations: prediction-error iterations that ran (0: the initial sweep alone).
     :param initial_free_energy: :meth:`HybridPredictiveCoding.mean_squared_errors` of the initial beliefs.
     :param free_energy: the same at the returned beliefs.
+    :param refused: steps refused by the monotone safeguard, summed over examples and iterations (0 without
+        it, and wherever every step lowered its example's energy).
     """
 
     mu: list[th.Tensor]
     iterations: int
     initial_free_energy: float
     free_energy: float
+    refused: int = 0
 
     @property
     def top(self) -> th.Tensor:
@@ -84,6 +91,21 @@ class HybridPredictiveCoding(nn.Module):
         adaptive runs); None: always run ``iterations``.
     :param weight_normalisation: weight normalisation of theta's weights (thesis: on).
     :param top_init: initial value of a free top layer in standard predictive coding (no amortised guess).
+    :param monotone: the safeguard of explicit Euler steps (see Notes): a step that would raise an
+        example's free energy F is refused; that example keeps its beliefs and its step size is halved for
+        the rest of the inference. Off: the plain Euler steps of eq. 6.8, which diverge once kappa times
+        the energy's largest curvature exceeds 2.
+
+    Notes:
+        Eq. 6.8 is integrated by explicit Euler steps, ``mu <- mu - kappa dF/dmu``, which lower F only while
+        kappa times the largest curvature of F (which grows with the generative weights' gains) stays
+        below 2; past it the iterates oscillate with growing amplitude. With ``monotone`` (the default),
+        every iteration computes each example's F at its proposed step, in the same pass that gives the
+        next gradient, and takes the step only if F did not rise by more than its rounding (a relative
+        :data:`ROUNDING` machine epsilons); otherwise that example keeps its previous beliefs and halves its
+        own kappa. Each example's F is therefore non-increasing over the iterations, an iteration costs
+        what a plain one costs, and wherever every step lowers F (kappa small enough for the energy at
+        hand) the iterates are exactly the plain Euler ones. A refused step counts as an iteration.
     """
 
     def __init__(
@@ -95,6 +117,7 @@ class HybridPredictiveCoding(nn.Module):
         threshold: float | None = None,
         weight_normalisation: bool = True,
         top_init: float = 0.0,
+        monotone: bool = True,
     ) -> None:
         super().__init__()
         sizes = tuple(int(n) for n in sizes)
@@ -106,6 +129,7 @@ class HybridPredictiveCoding(nn.Module):
             raise ValueError(f"threshold must be >= 0 or None, got {threshold}")
         self.sizes, self.amortised, self.iterations = sizes, amortised, iterations
         self.step_size, self.threshold, self.top_init = step_size, threshold, top_init
+        self.monotone = monotone
         norm = weight_norm if weight_normalisation else (lambda m: m)
         # generative[i - 1] is f_theta_i: layer i -> prediction of layer i-1 (tanh except towards the data)
         self.generative = nn.ModuleList(norm(nn.Linear(sizes[i], sizes[i - 1])) for i in range(1, len(sizes)))
@@ -192,20 +216,27 @@ class HybridPredictiveCoding(nn.Module):
         with th.no_grad():
             return self._gradient(list(mu), self._theta())[0]
 
+    @staticmethod
     def _gradient(
-        self, mu: list[th.Tensor], theta: list[tuple[th.Tensor, th.Tensor]]
-    ) -> tuple[list[th.Tensor], float]:
-        """The gradients of :meth:`energy_gradient` and :meth:`mean_squared_errors` from one pass."""
+        mu: list[th.Tensor], theta: list[tuple[th.Tensor, th.Tensor]]
+    ) -> tuple[list[th.Tensor], th.Tensor]:
+        """The gradients of :meth:`energy_gradient` and each example's squared errors summed per layer,
+        ``(batch, L)``, from one pass."""
         grads = [th.zeros_like(m) for m in mu]
         squared = []
         for i in range(1, len(mu)):
             w, b = theta[i - 1]
-            pred, slope = self._predict_down(i, mu[i], w, b)
+            pred, slope = HybridPredictiveCoding._predict_down(i, mu[i], w, b)
             eps = mu[i - 1] - pred
             grads[i - 1] += eps
             grads[i] -= (eps * slope) @ w
-            squared.append((eps**2).mean())
-        return grads, float(th.stack(squared).sum())  # one host sync per iteration, for the threshold
+            squared.append((eps**2).sum(-1))
+        return grads, th.stack(squared, -1)
+
+    def _statistic(self, squared: th.Tensor) -> float:
+        """:meth:`mean_squared_errors` from :meth:`_gradient`'s squared errors (one host sync)."""
+        nodes = th.tensor(self.sizes[:-1], dtype=squared.dtype, device=squared.device)
+        return float((squared.sum(0) / (squared.shape[0] * nodes)).sum())
 
     # -- inference ------------------------------------------------------------------------------------
 
@@ -252,7 +283,8 @@ class HybridPredictiveCoding(nn.Module):
     ) -> Inference:
         """Algorithm 2's inference: the initial beliefs (:meth:`initial_beliefs`), then up to ``iterations``
         steps of eq. 6.8 on every free layer, stopping before a step once :meth:`mean_squared_errors` is
-        below ``threshold``. The data layer (when given) and a given top are clamped.
+        below ``threshold``. The data layer (when given) and a given top are clamped. With ``monotone``, a
+        step that would raise an example's free energy is refused (class Notes).
 
         :param x: data ``(batch, n_0)``, or None to generate (the bottom layer is then free).
         :param top: clamped top-layer values ``(batch, n_L)``, or None for a free top.
@@ -272,14 +304,28 @@ class HybridPredictiveCoding(nn.Module):
         free = [i for i in range(len(mu)) if i not in clamped]
         theta = self._theta()
         with th.no_grad():
-            grads, initial = self._gradient(mu, theta)
-            current, done = initial, 0
+            grads, squared = self._gradient(mu, theta)
+            initial = current = self._statistic(squared)
+            step = th.full((mu[0].shape[0], 1), self.step_size, dtype=mu[0].dtype, device=mu[0].device)
+            refused, done = th.zeros((), dtype=th.long, device=mu[0].device), 0
             while done < iterations and (threshold is None or current >= threshold):
+                trial = list(mu)
                 for i in free:
-                    mu[i] = mu[i] - self.step_size * grads[i]
+                    trial[i] = mu[i] - (step if self.monotone else self.step_size) * grads[i]
+                trial_grads, trial_squared = self._gradient(trial, theta)
+                if self.monotone:
+                    bound = squared.sum(-1) * (1.0 + ROUNDING * th.finfo(squared.dtype).eps)
+                    worse = ~(trial_squared.sum(-1) <= bound)  # a non-finite energy is worse too
+                    keep = worse[:, None]
+                    trial = [th.where(keep, m, t) for m, t in zip(mu, trial)]
+                    trial_grads = [th.where(keep, g, t) for g, t in zip(grads, trial_grads)]
+                    trial_squared = th.where(keep, squared, trial_squared)
+                    step = th.where(keep, 0.5 * step, step)
+                    refused += worse.sum()
+                mu, grads, squared = trial, trial_grads, trial_squared
                 done += 1
-                grads, current = self._gradient(mu, theta)
-        return Inference(mu, done, initial, current)
+                current = self._statistic(squared)
+        return Inference(mu, done, initial, current, int(refused))
 
     def forward(self, x: th.Tensor, iterations: int | None = None) -> th.Tensor:
         """Top-layer beliefs of data ``x`` with a free top: the amortised sweep plus up to ``iterations``

@@ -58,6 +58,8 @@ class Ch61Config:
     :param n_train: training images used (None: all).
     :param shift: whether the run lasts ``2 * batches`` batches, every image (training and test) turned by
         90 degrees from batch ``batches`` on.
+    :param monotone: the network's safeguard of the Euler steps (a step that would raise an example's free
+        energy is refused and that example's step size halved).
     """
 
     sizes: tuple[int, ...] = (64, 128, 128, 10)
@@ -71,6 +73,7 @@ class Ch61Config:
     eval_every: int = 100
     n_train: int | None = None
     shift: bool = False
+    monotone: bool = True
 
 
 #: Variant -> its changes to the default configuration.
@@ -113,14 +116,15 @@ def turn(x: th.Tensor) -> th.Tensor:
 
 def evaluate(net: HybridPredictiveCoding, x: th.Tensor, y: th.Tensor) -> dict[str, float]:
     """Test accuracy of inference (the network's own iterations and threshold), its iterations, the
-    bottom layer's mean squared error at the end (Fig. 6.3B's generative loss) and, for the hybrid, the
-    amortised sweep's accuracy."""
+    bottom layer's mean squared error at the end (Fig. 6.3B's generative loss), the share of example-steps
+    the safeguard refused and, for the hybrid, the amortised sweep's accuracy."""
     res = net.infer(x)
     out = dict(
         accuracy=float((res.top.argmax(-1) == y).float().mean()),
         iterations=res.iterations,
         free_energy=res.free_energy,
         generative_mse=float(((res.mu[0] - net.predict_down(1, res.mu[1])) ** 2).mean().detach()),
+        refused=res.refused / max(1, len(y) * res.iterations),
     )
     if net.amortised:
         out["amortised_accuracy"] = float((net.classify(x, iterations=0) == y).float().mean())
@@ -129,8 +133,8 @@ def evaluate(net: HybridPredictiveCoding, x: th.Tensor, y: th.Tensor) -> dict[st
 
 def train_run(cfg: Ch61Config, seed: int) -> dict[str, Any]:
     """One run: ``cfg.batches`` batches (twice that with ``cfg.shift``) of Algorithm 2 with labels clamped
-    and test evaluations every ``cfg.eval_every``; returns the per-batch iterations and initial free
-    energies, the evaluations and the images generated from each label."""
+    and test evaluations every ``cfg.eval_every``; returns the per-batch iterations, initial free
+    energies and refused steps, the evaluations and the images generated from each label."""
     th.manual_seed(seed)
     gen = th.Generator().manual_seed(seed)
     x_train, y_train, x_test, y_test = digits()
@@ -139,11 +143,11 @@ def train_run(cfg: Ch61Config, seed: int) -> dict[str, Any]:
         x_train, y_train = x_train[keep], y_train[keep]
     n_top = cfg.sizes[-1]
     net = HybridPredictiveCoding(
-        cfg.sizes, cfg.amortised, cfg.iterations, cfg.step_size, cfg.threshold, weight_normalisation=True
+        cfg.sizes, cfg.amortised, cfg.iterations, cfg.step_size, cfg.threshold, monotone=cfg.monotone
     )
     opt = th.optim.Adam(net.parameters(), lr=cfg.lr)
     order = th.empty(0, dtype=th.long)
-    iterations, free_energy, evals = [], [], []
+    iterations, free_energy, refused, evals = [], [], [], []
     wall = time.perf_counter()
     total = 2 * cfg.batches if cfg.shift else cfg.batches
     for batch in range(total + 1):
@@ -163,10 +167,12 @@ def train_run(cfg: Ch61Config, seed: int) -> dict[str, Any]:
         opt.step()
         iterations.append(inference.iterations)
         free_energy.append(inference.initial_free_energy)
+        refused.append(inference.refused)
     samples = net.generate(th.eye(n_top)).detach()
     return dict(
         iterations=iterations,
         initial_free_energy=free_energy,
+        refused=refused,
         evals=evals,
         samples=samples.tolist(),
         seconds=time.perf_counter() - wall,

@@ -67,6 +67,93 @@ def test_linear_gaussian_two_layers_converge_to_the_closed_form_posterior_mean()
     th.testing.assert_close(z, posterior, atol=1e-8, rtol=1e-6)
 
 
+def _steep(monotone: bool, amortised: bool = False) -> HybridPredictiveCoding:
+    """A network whose generative gains (weights times 6) put kappa 0.1 past explicit Euler's stability
+    limit: kappa times the energy's largest curvature, about 1 + ||W_1||^2, exceeds 2."""
+    th.manual_seed(0)
+    net = HybridPredictiveCoding(
+        (6, 5, 4, 3), amortised, step_size=0.1, weight_normalisation=False, monotone=monotone
+    ).double()
+    with th.no_grad():
+        for layer in net.generative:
+            layer.weight.mul_(6.0)
+    assert 0.1 * (1 + th.linalg.matrix_norm(net.generative[0].weight, 2) ** 2) > 2
+    return net
+
+
+@pytest.mark.parametrize("amortised", [True, False])
+def test_monotone_safeguard_never_raises_the_energy_where_plain_euler_diverges(amortised: bool) -> None:
+    x, _ = _data()
+    runs = {}
+    for monotone in (False, True):
+        net = _steep(monotone, amortised)
+        runs[monotone] = th.stack(
+            [net.energy(net.infer(x, iterations=n, threshold=None).mu).detach() for n in range(40)]
+        )  # (iterations, batch): each example's energy F after n iterations
+    plain, safe = runs[False], runs[True]
+    assert not th.isfinite(plain[-1]).all() or (plain[-1] > 1e6 * plain[0]).any()  # plain Euler diverges
+    rounding = 1 + predictive_coding.ROUNDING * th.finfo(th.float64).eps
+    assert (safe[1:] <= safe[:-1] * rounding).all()  # every example's F, at every iteration
+    assert (safe[-1] < 0.5 * safe[0]).all()  # and it still descends
+    assert _steep(True, amortised).infer(x, iterations=40, threshold=None).refused > 0
+
+
+def test_monotone_iterates_equal_plain_euler_at_a_small_step() -> None:
+    x, top = _data()
+    plain = _net(False, step_size=0.02, monotone=False).infer(x, iterations=50, threshold=None)
+    safe = _net(False, step_size=0.02).infer(x, iterations=50, threshold=None)
+    euler = _net(False, step_size=0.02).initial_beliefs(x)  # eq. 6.8 written out, autograd's gradient
+    for _ in range(50):
+        leaves = [m.clone().requires_grad_(i > 0) for i, m in enumerate(euler)]
+        _net(False).energy(leaves).sum().backward()
+        euler = [euler[0]] + [m.detach() - 0.02 * m.grad for m in leaves[1:]]
+    assert safe.refused == 0 and plain.refused == 0 and safe.iterations == 50
+    for a, b, c in zip(safe.mu, plain.mu, euler):
+        th.testing.assert_close(a, b, rtol=1e-13, atol=1e-13)
+        th.testing.assert_close(a, c)
+
+
+def test_monotone_steps_follow_autograds_gradient() -> None:
+    """Each safeguarded step is -kappa_b dF/dmu with one kappa_b per example, either kappa / 2^k (taken)
+    or 0 (refused), for every free layer."""
+    net = _steep(True)
+    x, _ = _data()
+    for n in (0, 3, 10):
+        before = net.infer(x, iterations=n, threshold=None).mu
+        after = net.infer(x, iterations=n + 1, threshold=None).mu
+        leaves = [m.clone().requires_grad_(True) for m in before]
+        net.energy(leaves).sum().backward()
+        grad = th.cat([m.grad for m in leaves[1:]], -1)
+        move = th.cat([a - b for a, b in zip(after[1:], before[1:])], -1)
+        ratio = -(move * grad).sum(-1) / (grad**2).sum(-1)  # the least-squares kappa_b of each example
+        th.testing.assert_close(move, -ratio[:, None] * grad)
+        halvings = th.log2(0.1 / ratio[ratio > 0])
+        th.testing.assert_close(halvings, halvings.round())
+
+
+def test_monotone_safeguard_reaches_the_closed_form_where_plain_euler_diverges() -> None:
+    """The linear-Gaussian case of the test above with gains that put kappa 0.1 past Euler's limit."""
+    th.manual_seed(3)
+    nets = {}
+    for monotone in (False, True):
+        net = HybridPredictiveCoding(
+            (4, 3, 2), amortised=False, step_size=0.1, weight_normalisation=False, monotone=monotone
+        ).double()
+        with th.no_grad():
+            net.load_state_dict(nets[False].state_dict()) if nets else net.generative[0].weight.mul_(6.0)
+            net.generative[1].weight.zero_()
+            net.generative[1].bias.zero_()
+        nets[monotone] = net
+    w, b = nets[True].generative[0].weight.detach(), nets[True].generative[0].bias.detach()
+    assert 0.1 * (1 + th.linalg.matrix_norm(w, 2) ** 2) > 2
+    x, top = th.randn(5, 4, dtype=th.float64), th.zeros(5, 2, dtype=th.float64)
+    posterior = th.linalg.solve(th.eye(3, dtype=th.float64) + w.T @ w, (w.T @ (x - b).T)).T
+    diverged = nets[False].infer(x, top, iterations=200, threshold=None).mu[1]
+    assert not th.isfinite(diverged).all() or (diverged - posterior).abs().max() > 1e3
+    z = nets[True].infer(x, top, iterations=3000, threshold=None).mu[1]
+    th.testing.assert_close(z, posterior, atol=1e-8, rtol=1e-6)
+
+
 def test_amortised_only_is_one_feedforward_pass() -> None:
     net = _net()
     x, _ = _data()
