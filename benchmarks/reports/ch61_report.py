@@ -153,6 +153,12 @@ def claim17(res: dict[str, list[dict[str, Any]]], profile: str) -> Verdict:
     return Verdict(17, statement, rule, HOLDS if ok else FAILS, evidence, used)
 
 
+def _refused_share(run: dict[str, Any]) -> float:
+    """Refused example-steps over all example-iterations of a run's training batches."""
+    steps = run["config"]["batch_size"] * np.sum(run["iterations"])
+    return float(np.sum(run["refused"]) / max(1, steps))
+
+
 def verdicts(results_dir: Path, profile: str) -> list[Verdict]:
     """Claims 14-17 from the suite's runs (``not run`` without them)."""
     res = load(results_dir, profile)
@@ -314,14 +320,16 @@ def write_report(results_dir: Path, profile: str) -> tuple[Path, Path, str]:
         "- ran: hybrid and standard predictive coding (aif_core/predictive_coding.py) on scikit-learn's 8x8 "
         f"digits (1300 training, 497 test images), sizes {'-'.join(map(str, cfg.sizes))}, batch "
         f"{cfg.batch_size}, {cfg.batches} batches (hpc-adaptive: {2 * cfg.batches}, images turned 90° from "
-        f"batch {cfg.batches}), test every {cfg.eval_every} batches, kappa {cfg.step_size}, Adam "
+        f"batch {cfg.batches}), test every {cfg.eval_every} batches, kappa {cfg.step_size} "
+        f"({'Euler steps with the monotone safeguard' if cfg.monotone else 'plain Euler steps'}), Adam "
         f"{cfg.lr}, labels clamped at the top in training",
         f"- commit(s) {', '.join(commits)}; {describe_machine(first['machine'])}; torch threads "
         f"{first['threads']}; {seconds / 60:.1f} CPU-minutes over all runs",
         "",
         "| variant | iterations | threshold | training images | seeds | final accuracy | final amortised "
-        "| mean iterations, last 100 batches | largest bottom-layer error at test | s per run |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| mean iterations, last 100 batches | largest bottom-layer error at test "
+        "| steps refused in training | s per run |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for variant, runs in res.items():
         c = config_of(variant, profile)
@@ -332,16 +340,22 @@ def write_report(results_dir: Path, profile: str) -> tuple[Path, Path, str]:
         its = np.mean([np.mean(r["iterations"][-100:]) for r in runs])
         worst = curve(runs, "generative_mse")[1].max()
         seconds = np.mean([r["seconds"] for r in runs])
+        refused = (
+            f"{np.mean([_refused_share(r) for r in runs]):.2%}" if all("refused" in r for r in runs) else "-"
+        )
         lines.append(
             f"| {variant} | {c.iterations} | {c.threshold if c.threshold is not None else '-'} | "
             f"{c.n_train or 1300} | {','.join(str(r['seed']) for r in runs)} | {accs.mean():.3f} ± "
-            f"{accs.std():.3f} | {amort} | {its:.1f} | {worst:.2g} | {seconds:.0f} |"
+            f"{accs.std():.3f} | {amort} | {its:.1f} | {worst:.2g} | {refused} | {seconds:.0f} |"
         )
     lines += [
         "",
         f"Final: mean of the last {FINAL_EVALS} test evaluations; ± the standard deviation over seeds. "
         "Largest bottom-layer error: the largest mean squared error between the data and its top-down "
-        "prediction after test inference, over seeds and evaluations (a diverging inference shows here).",
+        "prediction after test inference, over seeds and evaluations (a diverging inference shows here). "
+        "Steps refused: the share of example-iterations in training whose Euler step the safeguard refused "
+        "because it would have raised that example's free energy (seed mean; 0 where plain Euler steps "
+        "would have run unchanged).",
         "",
         "| claim | verdict | evidence |",
         "|---|---|---|",
