@@ -9,7 +9,10 @@ test. Settings the thesis gives but the digits do not suit, and settings it does
 seed 100 (not reported): kappa 0.1 (thesis 0.01: with 64 pixels instead of 784 the bottom-up drive of eq.
 6.8 is about 12 times weaker, and on seed 100 standard predictive coding with 100 iterations at 0.01 fell
 to 80% test accuracy after 300 batches while at 0.1 it learned as the hybrid does), 1000 batches (about
-49 epochs), a free top of standard predictive coding initialised at 0.
+49 epochs), a free top of standard predictive coding initialised at 0. Inference takes the network's
+default Euler steps with the monotone safeguard (a step that would raise an example's free energy is
+refused and its step size halved), which at kappa 0.1 keeps it from diverging once Adam has grown the
+generative gains.
 
 Runs (one JSON file per variant and seed, written when the run ends, skipped when present):
 
