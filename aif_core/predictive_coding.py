@@ -82,6 +82,16 @@ class HybridPredictiveCoding(nn.Module):
     its own loss, ``net.learn(obs)`` with the top free (unsupervised), on the same batches as the policy,
     with its own optimiser; its beliefs reach the policy detached, as inference is not differentiated.
 
+    Safeguard of the steps (``monotone``). Eq. 6.8 is integrated by explicit Euler steps, ``mu <- mu - kappa
+    dF/dmu``, which lower F only while kappa times the largest curvature of F (which grows with the
+    generative weights' gains) stays below 2; past it the iterates oscillate with growing amplitude. With
+    ``monotone`` (the default), every iteration computes each example's F at its proposed step, in the same
+    pass that gives the next gradient, and takes the step only if F did not rise by more than its rounding
+    (a relative ``ROUNDING`` machine epsilons); otherwise that example keeps its previous beliefs and halves
+    its own kappa. Each example's F is therefore non-increasing over the iterations, an iteration costs what
+    a plain one costs, and wherever every step lowers F (kappa small enough for the energy at hand) the
+    iterates are exactly the plain Euler ones. A refused step counts as an iteration.
+
     :param sizes: nodes per layer ``(n_0, ..., n_L)``, data first (thesis: 784, 500, 500, 10).
     :param amortised: whether the bottom-up functions phi exist and set the initial beliefs (hybrid) or
         not (standard predictive coding).
@@ -91,21 +101,10 @@ class HybridPredictiveCoding(nn.Module):
         adaptive runs); None: always run ``iterations``.
     :param weight_normalisation: weight normalisation of theta's weights (thesis: on).
     :param top_init: initial value of a free top layer in standard predictive coding (no amortised guess).
-    :param monotone: the safeguard of explicit Euler steps (see Notes): a step that would raise an
+    :param monotone: the safeguard of explicit Euler steps (above): a step that would raise an
         example's free energy F is refused; that example keeps its beliefs and its step size is halved for
         the rest of the inference. Off: the plain Euler steps of eq. 6.8, which diverge once kappa times
         the energy's largest curvature exceeds 2.
-
-    Notes:
-        Eq. 6.8 is integrated by explicit Euler steps, ``mu <- mu - kappa dF/dmu``, which lower F only while
-        kappa times the largest curvature of F (which grows with the generative weights' gains) stays
-        below 2; past it the iterates oscillate with growing amplitude. With ``monotone`` (the default),
-        every iteration computes each example's F at its proposed step, in the same pass that gives the
-        next gradient, and takes the step only if F did not rise by more than its rounding (a relative
-        :data:`ROUNDING` machine epsilons); otherwise that example keeps its previous beliefs and halves its
-        own kappa. Each example's F is therefore non-increasing over the iterations, an iteration costs
-        what a plain one costs, and wherever every step lowers F (kappa small enough for the energy at
-        hand) the iterates are exactly the plain Euler ones. A refused step counts as an iteration.
     """
 
     def __init__(
