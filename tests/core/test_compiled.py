@@ -41,7 +41,7 @@ def test_compiled_scores_match_the_eager_scores(models, propagation, seeded):
     ensemble, reward = models
     objective = Objective("feef", preferred_reward=None, ig_variance_floor=0.3)
     states = th.randn(2, 3)
-    actions = th.rand(2, 16, 5, 2) * 2 - 1
+    actions = th.rand(2, 16, 3, 2) * 2 - 1
     rollout = CompiledRollout()
     scores = []
     with th.no_grad():

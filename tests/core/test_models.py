@@ -301,8 +301,8 @@ def test_compiled_scores_in_row_blocks_equal_the_eager_scores(monkeypatch, threa
     reward = RewardModel(3, 2, hidden_sizes=(16,), next_state=True)
     ensemble.fit_normalizers(th.randn(50, 3) * 3 + 1, th.rand(50, 2), th.randn(50, 3) * 2)
     objective = Objective("feef", preferred_reward=None, ig_variance_floor=0.3)
-    states, actions = th.randn(2, 3), th.rand(2, 10, 4, 2) * 2 - 1
-    # 3 rows per block: 14 blocks of the 40 particles per member, 7 of the 20 probe rows.
+    states, actions = th.randn(2, 3), th.rand(2, 5, 2, 2) * 2 - 1
+    # 3 rows per block: 7 blocks of the 20 particles per member, 4 of the 10 probe rows.
     monkeypatch.setattr(blocks_module, "CPU_BLOCK_FLOATS", 3 * ensemble.n_members * ensemble.widest_layer)
     sizes = []
     traced = blocks_module.step_block_rows

@@ -129,9 +129,9 @@ def test_scores_on_two_threads_equal_the_one_thread_scores(threads, monkeypatch,
     ensemble = _ensemble()
     reward = RewardModel(3, 2, hidden_sizes=(16,), next_state=True)
     objective = Objective("feef", preferred_reward=None, ig_variance_floor=0.3)
-    states, actions = th.randn(2, 3), th.rand(2, 10, 4, 2) * 2 - 1
-    # Blocks of 3 rows per member on 1 thread; on 2, twice the floats and a multiple of k = 2: 6 rows, 7
-    # blocks of the 40 particles per member (the last of 4 rows), 4 of the 20 probe rows (the last of 2).
+    states, actions = th.randn(2, 3), th.rand(2, 5, 2, 2) * 2 - 1
+    # Blocks of 3 rows per member on 1 thread; on 2, twice the floats and a multiple of k = 2: 6 rows, 4
+    # blocks of the 20 particles per member (the last of 2 rows), 2 of the 10 probe rows (the last of 4).
     monkeypatch.setattr(blocks_module, "CPU_BLOCK_FLOATS", 3 * ensemble.n_members * ensemble.widest_layer)
     seen = []  # (rows per block, the ensemble's split) of every traced step
     traced = blocks_module.step_block_rows

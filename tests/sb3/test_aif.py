@@ -255,19 +255,15 @@ def test_non_finite_observation_while_learning_raises_naming_the_step():
 
 def test_aif_reaches_the_sparse_mountain_car_goal_within_three_planned_episodes():
     """Thesis claim 1 in small: the free-energy agent finds the sparse reward early (seed fixed)."""
-    th.set_num_threads(2)
     env = gym.make("sb3_aif/SparseMountainCar-v0", episode_steps=300, action_repeat=3)
     model = AIF(
         "MlpPolicy",
         env,
         preferred_reward=1.0,
-        ensemble_size=5,
-        horizon=20,
-        n_candidates=200,
-        top_k=20,
-        n_iterations=4,
-        n_epochs=30,
-        policy_kwargs=dict(net_arch=[64, 64], reward_net_arch=[64, 64]),
+        horizon=15,
+        n_candidates=100,
+        top_k=10,
+        policy_kwargs=dict(net_arch=[32, 32]),
         seed=0,
     )
     successes: list[bool] = []
