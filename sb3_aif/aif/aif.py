@@ -20,7 +20,6 @@ from sb3_aif.common.construction import (
     check_policy_kwargs,
     check_replay_buffer_class,
     resolve_policy_and_env,
-    warn_endless_episodes,
 )
 
 SelfAIF = TypeVar("SelfAIF", bound="AIF")
@@ -231,9 +230,6 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
             seed=seed,
             sde_support=False,
         )
-        warn_endless_episodes(
-            type(self).__name__, self.env, "train_freq", train_freq, "learn() never returns"
-        )
         self.ensemble_size = ensemble_size
         self.horizon = horizon
         self.n_candidates = n_candidates
@@ -292,6 +288,11 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
                 "env's spec: pass train_freq=(n, 'step')"
             )
         return int(steps)
+
+    def _episode_counted_frequencies(self) -> list[tuple[str, Any, str]]:
+        if self.train_freq.unit.value != "episode":
+            return []
+        return [("train_freq", (self.train_freq.frequency, "episode"), "the models were not fitted in it")]
 
     def _random_until(self, learning_starts: int) -> int:
         # Random actions until the models have been fitted once (and learning_starts has passed).

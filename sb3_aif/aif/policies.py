@@ -14,6 +14,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import get_action_dim
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
@@ -47,6 +48,10 @@ class AIFPolicy(ModelScoring, BasePolicy):
     :param optimizer_class: optimizer of the model fits (thesis: Adam), built afresh for each fit.
     :param optimizer_kwargs: its keyword arguments, excluding the learning rate (SB3's meaning).
     :param ensemble_size: members E of the ensemble (particles of q(theta)).
+    :param features_extractor_class: SB3's features extractor: only ``FlattenExtractor`` (the identity on
+        AIF's 1-D state vectors), accepted so that SB3 code passing it runs; AIF has no network in front of
+        its models to put another one in, since the ensemble models the state itself (thesis §3.4.1).
+    :param features_extractor_kwargs: its keyword arguments (FlattenExtractor takes none).
     :param objective: the scoring :class:`aif_core.Objective`.
     :param horizon: planning horizon H.
     :param n_candidates: CEM candidates N per iteration.
@@ -77,6 +82,8 @@ class AIFPolicy(ModelScoring, BasePolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         ensemble_size: int = 5,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
         objective: Objective | None = None,
         horizon: int = 30,
         n_candidates: int = 700,
@@ -93,6 +100,13 @@ class AIFPolicy(ModelScoring, BasePolicy):
         matmul_dtype: str | th.dtype | None = None,
         reward_fn: RewardFn | None = None,
     ) -> None:
+        if features_extractor_class is not FlattenExtractor or features_extractor_kwargs:
+            raise ValueError(
+                f"AIF accepts only features_extractor_class=FlattenExtractor without kwargs, got "
+                f"{features_extractor_class!r} with {features_extractor_kwargs!r}: its ensemble predicts the "
+                "next state itself (a Gaussian over the state vector), so there is no learned feature layer "
+                "in which another extractor could sit"
+            )
         super().__init__(
             observation_space,
             action_space,

@@ -23,7 +23,6 @@ from sb3_aif.common.construction import (
     check_replay_buffer_class,
     check_train_freq,
     resolve_policy_and_env,
-    warn_endless_episodes,
 )
 
 SelfCHI = TypeVar("SelfCHI", bound="CHI")
@@ -326,11 +325,6 @@ class CHI(PlannedActing, SAC):
         self.compile_rollout = compile_rollout
         self.matmul_dtype = matmul_dtype
         self.model_train_freq = check_train_freq("model_train_freq", model_train_freq)
-        name = type(self).__name__
-        warn_endless_episodes(name, self.env, "train_freq", train_freq, "learn() never returns")
-        warn_endless_episodes(
-            name, self.env, "model_train_freq", model_train_freq, "the models are fitted only once"
-        )
         self.reward_fn = reward_fn
         # Step and episode counts at the last model fit, for model_train_freq.
         self._model_fit_timestep = 0
@@ -386,6 +380,15 @@ class CHI(PlannedActing, SAC):
             # SB3 restarts its step and episode counters; model_train_freq counts from there.
             self._model_fit_timestep = self._model_fit_episode = 0
         return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+
+    def _episode_counted_frequencies(self) -> list[tuple[str, Any, str]]:
+        out = []
+        if self.train_freq.unit == TrainFrequencyUnit.EPISODE:
+            freq = (self.train_freq.frequency, "episode")
+            out.append(("train_freq", freq, "SAC and the models were not updated in it"))
+        if self.model_train_freq[1] == TrainFrequencyUnit.EPISODE.value and self.n_model_fits > 0:
+            out.append(("model_train_freq", self.model_train_freq, "the models were not refitted in it"))
+        return out
 
     def _random_until(self, learning_starts: int) -> int:
         # Random warm-up also lasts until the models have been fitted once (when actions are planned).

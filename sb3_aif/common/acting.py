@@ -4,14 +4,23 @@ from __future__ import annotations
 
 import io
 import pathlib
+import warnings
 from typing import Any
 
 import numpy as np
 import torch as th
+from gymnasium.wrappers import TimeLimit
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.type_aliases import (
+    GymEnv,
+    MaybeCallback,
+    RolloutReturn,
+    TrainFreq,
+    TrainFrequencyUnit,
+)
+from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_aif.common.model_learning import check_step, fit_models, replay_transitions
 
@@ -23,9 +32,12 @@ class PlannedActing:
     models have been fitted); only the plan of the step being taken is logged (not, say, an evaluation's).
     Every stored step, the episodes' last observations and the first ``reset()`` are checked for NaN or inf
     (a ``ValueError`` naming the env and the step, rather than a model fitted on NaN), and :meth:`_on_dones`
-    lets the algorithm react to episode ends. Loading refuses, with a message saying what to do, a file that
-    holds no model of this class, and a model trained with (or without) a known ``reward_fn`` loaded
-    without (or with) one.
+    lets the algorithm react to episode ends. ``learn(n)`` collects exactly ``n`` steps (rounded up to a
+    multiple of ``n_envs``), whatever ``train_freq`` counts (:meth:`collect_rollouts`); when a frequency
+    counts episodes, the env has no time limit and no episode ended in a whole ``learn`` call, a warning
+    says what did not happen (:meth:`_episode_counted_frequencies`). Loading refuses, with a message
+    saying what to do, a file that holds no model of this class, and a model trained with (or without) a
+    known ``reward_fn`` loaded without (or with) one.
     """
 
     def _setup_learn(
@@ -39,6 +51,69 @@ class PlannedActing:
         out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         check_step(self.num_timesteps, self.n_envs, self._last_obs, source=" (from reset())")
         return out
+
+    def learn(self, total_timesteps: int, callback: MaybeCallback = None, *args: Any, **kwargs: Any) -> Any:
+        """SB3's ``learn``, then the warning about episode-counted frequencies that never came due.
+
+        :param total_timesteps: env steps to collect.
+        :param callback: SB3 callback(s) called at every step.
+        :param args: the rest of SB3's ``learn`` arguments.
+        :param kwargs: the rest of SB3's ``learn`` arguments, by name.
+        :return: the trained model.
+        """
+        episodes, steps = self._episode_num, self.num_timesteps
+        model = super().learn(total_timesteps, callback, *args, **kwargs)
+        if self._episode_num == episodes and self.num_timesteps > steps and not _has_time_limit(self.env):
+            for name, freq, consequence in self._episode_counted_frequencies():
+                warnings.warn(
+                    f"{type(self).__name__}: no episode ended in the {self.num_timesteps - steps} steps of "
+                    f"this learn() call, and {name}={freq!r} counts episodes, so {consequence}. If the "
+                    f"env's episodes never end, pass {name}=(n, 'step') or wrap the env in "
+                    "gymnasium.wrappers.TimeLimit",
+                    UserWarning,
+                    stacklevel=2,
+                )
+        return model
+
+    def _episode_counted_frequencies(self) -> list[tuple[str, Any, str]]:
+        """``(argument name, value, what a learn() call without an episode end misses)`` of every
+        frequency that counts episodes."""
+        return []
+
+    def collect_rollouts(
+        self,
+        env: VecEnv,
+        callback: BaseCallback,
+        train_freq: TrainFreq,
+        replay_buffer: ReplayBuffer,
+        action_noise: ActionNoise | None = None,
+        learning_starts: int = 0,
+        log_interval: int | None = None,
+    ) -> RolloutReturn:
+        """SB3's collection, stopped at ``learn``'s budget.
+
+        SB3 collects a whole ``train_freq`` before it checks the budget: an episode count waits for the
+        episodes to end (on an env whose episodes do not end, forever) and a step count runs up to
+        ``train_freq - 1`` steps past it. Here a rollout that would pass the budget stops there and
+        ends ``learn`` without an update on the cut rollout. Episode counts are collected one step at a
+        time (gSDE's noise, where used, is then resampled every step).
+        """
+        args = (replay_buffer, action_noise, learning_starts, log_interval)
+        left = -(-(self._total_timesteps - self.num_timesteps) // env.num_envs)  # vectorised steps
+        if train_freq.unit == TrainFrequencyUnit.STEP:
+            if train_freq.frequency <= left:
+                return super().collect_rollouts(env, callback, train_freq, *args)
+            rollout = super().collect_rollouts(env, callback, TrainFreq(left, TrainFrequencyUnit.STEP), *args)
+            return RolloutReturn(rollout.episode_timesteps, rollout.n_episodes, continue_training=False)
+        steps = episodes = 0
+        while episodes < train_freq.frequency:
+            if steps >= left:
+                return RolloutReturn(steps * env.num_envs, episodes, continue_training=False)
+            rollout = super().collect_rollouts(env, callback, TrainFreq(1, TrainFrequencyUnit.STEP), *args)
+            steps, episodes = steps + 1, episodes + rollout.n_episodes
+            if not rollout.continue_training:
+                return RolloutReturn(steps * env.num_envs, episodes, continue_training=False)
+        return RolloutReturn(steps * env.num_envs, episodes, continue_training=True)
 
     def _setup_model(self) -> None:
         name, own = type(self).__name__, self.policy_aliases["MlpPolicy"]
@@ -160,3 +235,11 @@ class PlannedActing:
             self.patience,
             self.policy.make_model_optimizer,
         )
+
+
+def _has_time_limit(env: VecEnv | None) -> bool:
+    """Whether the (first) env's episodes have a known length: a ``TimeLimit`` or the spec's."""
+    if env is None:
+        return False
+    spec = env.get_attr("spec", [0])[0]
+    return bool(getattr(spec, "max_episode_steps", None)) or env.env_is_wrapped(TimeLimit, [0])[0]

@@ -4,16 +4,13 @@ classes)."""
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
-from gymnasium.wrappers import TimeLimit
 from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.type_aliases import TrainFrequencyUnit
-from stable_baselines3.common.vec_env import VecEnv
 
 from aif_core import Objective
 from aif_core.validation import check_fraction, check_int, check_positive, warn_pointless
@@ -134,27 +131,3 @@ def check_arguments(
         if holdout_ratio == 0:
             raise ValueError(f"{name} works on held-out data: set holdout_ratio > 0")
     warn_pointless(objective, ensemble_size, n_epochs)
-
-
-def warn_endless_episodes(algorithm: str, env: VecEnv | None, name: str, freq: Any, consequence: str) -> None:
-    """Warn when ``freq`` counts episodes but the env has no time limit: an episode that never ends would
-    never reach the frequency.
-
-    :param algorithm: the algorithm's name, for the message.
-    :param env: the (vectorised) env; None when loading without one.
-    :param name: the frequency argument's name.
-    :param freq: its value.
-    :param consequence: what happens when the episodes never end, for the message.
-    """
-    if env is None or check_train_freq(name, freq)[1] != TrainFrequencyUnit.EPISODE.value:
-        return
-    spec = env.get_attr("spec", [0])[0]
-    if getattr(spec, "max_episode_steps", None) or env.env_is_wrapped(TimeLimit, [0])[0]:
-        return
-    warnings.warn(
-        f"{algorithm}: {name}={freq!r} counts episodes, but the env has no time limit (no TimeLimit wrapper "
-        f"or spec.max_episode_steps); if its episodes never end, {consequence}. Pass {name}=(n, 'step') or "
-        "wrap the env in gymnasium.wrappers.TimeLimit",
-        UserWarning,
-        stacklevel=3,
-    )

@@ -178,18 +178,23 @@ def test_meaningful_settings_do_not_warn(cls, kwargs):
         cls("MlpPolicy", pendulum(), **{**TINY[cls], **kwargs})
 
 
-def test_episode_train_freq_on_an_env_without_time_limit_warns_which_argument_to_pass():
-    with pytest.warns(UserWarning, match=r"train_freq=\(1, 'episode'\) counts episodes.*never returns"):
+def test_learn_on_endless_episodes_returns_at_its_budget_and_warns_what_did_not_happen():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing is known to be wrong at construction
         model = AIF("MlpPolicy", FaultyEnv(nan_at=-1), **AIF_TINY)
-    with pytest.warns(UserWarning, match=r"model_train_freq=\(1, 'episode'\).*fitted only once"):
-        CHI("MlpPolicy", FaultyEnv(nan_at=-1), **CHI_TINY)
-    # The advice works: counted in steps, learning returns.
+        chi = CHI("MlpPolicy", FaultyEnv(nan_at=-1), **CHI_TINY)
+    with pytest.warns(UserWarning, match=r"no episode ended in the 12 steps.*train_freq=\(1, 'episode'\)"):
+        model.learn(12)
+    assert model.num_timesteps == 12 and model.n_model_fits == 0
+    with pytest.warns(UserWarning, match=r"model_train_freq=\(1, 'episode'\).*not refitted"):
+        chi.learn(CHI_TINY["learning_starts"] + 5)
+    assert chi.num_timesteps == CHI_TINY["learning_starts"] + 5 and chi.n_model_fits == 1
+    # The advice works: counted in steps, the models are fitted, and learning stops at the budget.
     model = AIF("MlpPolicy", FaultyEnv(nan_at=-1), train_freq=(5, "step"), **AIF_TINY)
-    model.learn(12)
-    assert model.num_timesteps == 15 and model.n_model_fits >= 1  # three collections of 5 steps
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        AIF("MlpPolicy", gym.wrappers.TimeLimit(FaultyEnv(nan_at=-1), 10), **AIF_TINY)
+        model.learn(12)
+    assert model.num_timesteps == 12 and model.n_model_fits == 2  # after steps 5 and 10, not the cut 2
 
 
 @pytest.mark.parametrize("cls", [AIF, CHI])

@@ -14,6 +14,8 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import DictReplayBuffer, NStepReplayBuffer, ReplayBuffer, RolloutBuffer
+from stable_baselines3.common.envs import IdentityEnvBox
+from stable_baselines3.common.torch_layers import FlattenExtractor, NatureCNN
 from stable_baselines3.her import HerReplayBuffer
 
 from sb3_aif import AIF, CHI
@@ -275,3 +277,51 @@ def test_model_hidden_sizes_must_be_a_list(model_class):
         make(model_class, policy_kwargs={key: dict(pi=[8], qf=[8])})
     with pytest.raises(ValueError, match="reward_net_arch is the reward model's"):
         make(model_class, policy_kwargs=dict(reward_net_arch=[8, 0]))
+
+
+@pytest.mark.parametrize("model_class", ALGORITHMS)
+@pytest.mark.parametrize("optimize_memory_usage", [False, True])
+def test_identity_env_that_ends_its_own_episodes_gives_no_warning(
+    model_class, optimize_memory_usage, recwarn
+):
+    """SB3's ``test_warn_buffer``: its identity env ends each episode itself, without a ``TimeLimit``."""
+    model = make(
+        model_class,
+        IdentityEnvBox(ep_length=10),
+        buffer_size=100,
+        optimize_memory_usage=optimize_memory_usage,
+        replay_buffer_kwargs=dict(handle_timeout_termination=not optimize_memory_usage),
+    )
+    assert len(recwarn) == 0
+    model.learn(150)
+    model.learn(150, reset_num_timesteps=False)
+    assert len(recwarn) == 0
+    assert model.num_timesteps == 300
+
+
+@pytest.mark.parametrize("model_class", ALGORITHMS)
+@pytest.mark.parametrize("total", [15, 37])
+@pytest.mark.filterwarnings("ignore:.*no episode ended")  # true here: the test stops mid-episode
+def test_learn_returns_after_exactly_its_budget_mid_episode(model_class, total):
+    """An episode of 100 steps (SB3's identity env default) does not hold ``learn(n)`` past n."""
+    model = make(model_class, IdentityEnvBox(ep_length=100))
+    model.learn(total)
+    assert model.num_timesteps == total and model.replay_buffer.size() == total
+    model.learn(total, reset_num_timesteps=False)
+    assert model.num_timesteps == 2 * total and model.replay_buffer.size() == 2 * total
+
+
+@pytest.mark.parametrize("model_class", ALGORITHMS)
+def test_flatten_features_extractor_is_accepted(model_class):
+    model = make(model_class, policy_kwargs=dict(features_extractor_class=FlattenExtractor))
+    model.learn(FIRST_FIT[model_class])
+    assert model.n_model_fits == 1
+
+
+def test_aif_refuses_other_features_extractors_saying_why():
+    with pytest.raises(
+        ValueError, match="only features_extractor_class=FlattenExtractor.*predicts the next state"
+    ):
+        make(AIF, policy_kwargs=dict(features_extractor_class=NatureCNN))
+    with pytest.raises(ValueError, match="without kwargs"):
+        make(AIF, policy_kwargs=dict(features_extractor_kwargs=dict(features_dim=4)))
