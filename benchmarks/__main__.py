@@ -133,7 +133,8 @@ def select_jobs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> li
     jobs = suite.jobs(profile, args.task, args.algorithm, args.seeds)
     if not jobs:
         parser.error(f"no jobs: suite {args.suite!r} runs none of those algorithms on those tasks")
-    missing = sorted({j.task for j in jobs} - set(PROFILES[profile].tasks))
+    known = set(PROFILES[profile].tasks)
+    missing = sorted({j.task for j in jobs if j.task not in known and f"{args.suite}@{j.task}" not in known})
     if missing:
         parser.error(f"profile {profile!r} has no settings for task(s) {', '.join(missing)}")
     return jobs

@@ -109,6 +109,10 @@ class EpisodeRecorder:
         self.progress = progress
         self.episodes = 0
 
+    def elapsed(self) -> float:
+        """Seconds since the job started (``start_time``)."""
+        return time.perf_counter() - self.start_time
+
     def on_reset(self, obs: np.ndarray) -> None:
         """The first observations of the run (later resets arrive as ``new_obs`` after a done)."""
         if self.coverage is not None:

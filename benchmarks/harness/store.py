@@ -1,7 +1,9 @@
 """Results on disk: one JSON-lines file per job, written record by record.
 
 Record types (the ``type`` field): one ``start`` (configuration, machine, commit), one ``episode`` per
-finished episode, written and fsync'ed when the episode ends, and a final ``done`` marker. A file without
+finished episode, written and fsync'ed when the episode ends, ``eval`` for each deterministic evaluation
+(:mod:`benchmarks.harness.evaluation`), ``resume`` where a killed job continued from a checkpoint, and a
+final ``done`` marker. A file without
 ``done`` belongs to an unfinished job (see :mod:`benchmarks.harness.jobs` for how it is resumed).
 """
 
@@ -12,7 +14,7 @@ import datetime as dt
 import json
 import os
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -103,12 +105,29 @@ def job_lock(path: Path) -> Iterator[None]:
 
 
 class RecordWriter:
-    """Appends records to a new job file; refuses to open an existing one, so nothing is overwritten."""
+    """Appends records to a new job file; refuses to open an existing one, so nothing is overwritten,
+    unless it continues a checkpointed job.
 
-    def __init__(self, path: Path) -> None:
+    :param path: the job file.
+    :param resume_at: continue an existing file from this byte offset (a checkpoint's place in the log):
+        the records after it, written after the checkpoint by the killed run, are cut off, so that the
+        resumed run writes each of them once. None: a new file.
+    """
+
+    def __init__(self, path: Path, resume_at: int | None = None) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "x")  # noqa: SIM115 - closed by close() / the context manager
+        if resume_at is None:
+            self._file = open(self.path, "x")  # noqa: SIM115 - closed by close() / the context manager
+        else:
+            self._file = open(self.path, "r+")  # noqa: SIM115
+            self._file.truncate(resume_at)
+            self._file.seek(resume_at)
+
+    @property
+    def offset(self) -> int:
+        """Bytes written so far: where a checkpoint taken now puts the job in its log."""
+        return self._file.tell()
 
     def write(self, record: dict[str, Any]) -> None:
         """Write one record and force it to disk: a kill afterwards cannot lose it."""
@@ -138,6 +157,10 @@ class JobRecords:
     done: dict[str, Any] | None
     #: Number of a corrupt line inside the file (records from it on are not read), or None.
     corrupt_line: int | None = None
+    #: Deterministic evaluations, in order.
+    evals: list[dict[str, Any]] = field(default_factory=list)
+    #: Resumptions from a checkpoint.
+    resumes: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def finished(self) -> bool:
@@ -152,12 +175,18 @@ class JobRecords:
 def load_job(path: Path) -> JobRecords:
     """Parse one job file."""
     records, corrupt_line = scan_records(path)
-    by_type: dict[str, list[dict[str, Any]]] = {"start": [], "episode": [], "done": []}
+    by_type: dict[str, list[dict[str, Any]]] = {
+        "start": [],
+        "episode": [],
+        "done": [],
+        "eval": [],
+        "resume": [],
+    }
     for r in records:
         by_type.setdefault(r.get("type", ""), []).append(r)
     start = by_type["start"][0] if by_type["start"] else None
     done = by_type["done"][-1] if by_type["done"] else None
-    return JobRecords(path, start, by_type["episode"], done, corrupt_line)
+    return JobRecords(path, start, by_type["episode"], done, corrupt_line, by_type["eval"], by_type["resume"])
 
 
 def load_results(results_dir: Path, suite: str | None = None, profile: str | None = None) -> list[JobRecords]:

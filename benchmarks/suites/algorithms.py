@@ -91,7 +91,7 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
         AlgorithmSpec(
             "sac-zoo",
             "sac_zoo",
-            "SAC with rl-zoo's tuned MountainCarContinuous-v0 hyperparameters",
+            "SAC with rl-zoo's tuned values for the task's env (MountainCarContinuous-v0, HalfCheetah)",
             build_sac,
         ),
         AlgorithmSpec("chi", "chi", "sb3_aif.CHI, control as hybrid inference (thesis §6.2)", build_chi),

@@ -24,12 +24,41 @@ class TaskSettings:
         steps. Episodes that end early (a reached goal) leave room for more episodes.
     :param env_kwargs: further env-factory arguments that depend on the budget (the point mass' goal
         change at half the episodes).
+    :param eval_every: env steps (after action repeat, i.e. raw steps) between deterministic evaluations
+        on a separate env instance (SB3's ``EvalCallback`` convention), or None for none; a multiple of
+        ``episode_steps``.
+    :param eval_episodes: episodes per evaluation.
+    :param checkpoint_every: env steps (after action repeat) between checkpoints from which a killed job
+        resumes (:mod:`benchmarks.harness.checkpoints`), or None (a killed job restarts); a multiple of
+        ``episode_steps``, so that a checkpoint falls between two episodes.
     """
 
     episode_steps: int
     action_repeat: int
     n_episodes: int
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    eval_every: int | None = None
+    eval_episodes: int = 10
+    checkpoint_every: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("eval_every", "checkpoint_every"):
+            value = getattr(self, name)
+            if value is not None and (value < 1 or value % self.episode_steps):
+                raise ValueError(
+                    f"{name}={value} must be a positive multiple of episode_steps={self.episode_steps}"
+                )
+        if self.eval_every is not None and self.eval_episodes < 1:
+            raise ValueError(f"eval_episodes must be >= 1, got {self.eval_episodes}")
+
+    @property
+    def env_steps(self) -> int:
+        """Env steps (after action repeat) of one job: the budget in the unit the field reports."""
+        return self.n_episodes * self.episode_steps
+
+    def to_decisions(self, env_steps: int) -> int:
+        """Agent steps (SB3 timesteps) in ``env_steps`` env steps of whole episodes."""
+        return env_steps // self.episode_steps * self.decisions
 
     @property
     def decisions(self) -> int:
@@ -299,6 +328,23 @@ TEST = Profile(
         "half_cheetah_flip": TaskSettings(episode_steps=20, action_repeat=2, n_episodes=3),
         "cup_catch": TaskSettings(episode_steps=40, action_repeat=4, n_episodes=3),
         "ant_maze": TaskSettings(episode_steps=40, action_repeat=4, n_episodes=3),
+        # The standard suite's shape in miniature: evaluations and checkpoints every two episodes.
+        **{
+            f"standard@{task}": TaskSettings(
+                episode_steps=20,
+                action_repeat=repeat,
+                n_episodes=8,
+                eval_every=40,
+                eval_episodes=2,
+                checkpoint_every=40,
+            )
+            for task, repeat in (
+                ("cheetah_run", 2),
+                ("walker_walk", 2),
+                ("cup_catch", 2),
+                ("half_cheetah", 1),
+            )
+        },  # fmt: skip
     },
     hyperparameters={
         "aif": dict(
@@ -327,4 +373,41 @@ TEST = Profile(
     },
 )
 
-PROFILES: dict[str, Profile] = {p.name: p for p in (CPU, THESIS, TEST)}
+#: The field's budget (thesis-independent): 100k env steps after action repeat in 1000-step episodes,
+#: evaluated and checkpointed every 10k env steps (10 episodes).
+_STANDARD_TASKS = {
+    f"standard@{task}": TaskSettings(
+        episode_steps=1000, action_repeat=repeat, n_episodes=100, eval_every=10_000, checkpoint_every=10_000
+    )
+    for task, repeat in (("cheetah_run", 2), ("walker_walk", 2), ("cup_catch", 2), ("half_cheetah", 1))
+}
+
+#: rl-baselines3-zoo's tuned SAC for HalfCheetah-v4 (its hyperparams/sac.yml, ``mujoco-defaults``): SB3's
+#: defaults with 10000 random steps before learning; the zoo has no DMC entries.
+_ZOO_SAC_HALF_CHEETAH = dict(learning_starts=10_000)
+
+STANDARD = Profile(
+    name="standard",
+    description="the field's budget: 100k env steps (after action repeat), eval and checkpoint every 10k",
+    device="cpu",
+    tasks=_STANDARD_TASKS,
+    hyperparameters={
+        # AIF and CHI at the cpu profile's sizes, 5 random episodes before the first plan (as there).
+        "aif": {**_CPU_AIF, "info_weight": 0.1, "horizon": 15},
+        "chi": _CPU_CHI,
+        **{
+            f"{family}@{task}": dict(learning_starts=5 * 1000 // repeat)
+            for family in ("aif", "chi")
+            for task, repeat in (
+                ("cheetah_run", 2),
+                ("walker_walk", 2),
+                ("cup_catch", 2),
+                ("half_cheetah", 1),
+            )
+        },
+        "sac": {},
+        "sac_zoo@half_cheetah": _ZOO_SAC_HALF_CHEETAH,
+    },
+)
+
+PROFILES: dict[str, Profile] = {p.name: p for p in (CPU, THESIS, TEST, STANDARD)}

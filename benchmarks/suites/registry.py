@@ -97,6 +97,21 @@ SUITES: dict[str, Suite] = {
             },
         ),
         Suite(
+            "standard",
+            "the field's budget: DMC cheetah-run, walker-walk, cup-catch (action repeat 2), HalfCheetah-v5 "
+            "(repeat 1) at 100k env steps after action repeat, AIF / CHI / SAC beside published anchors",
+            tasks=("cheetah_run", "walker_walk", "cup_catch", "half_cheetah"),
+            algorithms=("aif", "chi", "sac", "sac-zoo"),
+            seeds=(0, 1, 2),
+            default_profile="standard",
+            # rl-zoo tunes SAC for HalfCheetah only (no DMC entries).
+            task_algorithms={
+                "cheetah_run": ("aif", "chi", "sac"),
+                "walker_walk": ("aif", "chi", "sac"),
+                "cup_catch": ("aif", "chi", "sac"),
+            },
+        ),
+        Suite(
             "throughput",
             "planner FLOP/s vs peak, planning share, AIF / CHI / SAC env steps per second, EFEPlanner vs "
             "TorchRL's CEMPlanner (writes results/throughput/<profile>/throughput.{json,md})",

@@ -5,6 +5,11 @@
   (position, velocity) flattened to 8 float32 values and the action space float32 (dm_control's are
   float64, which SB3's checker warns about); reward 1 while the ball is in the cup (dm_control's);
   ``info["is_success"]`` is whether the ball is in the cup at that step.
+- ``benchmarks/DMC-cheetah-run-v0``, ``benchmarks/DMC-walker-walk-v0``: dm_control's ``cheetah`` / ``run``
+  and ``walker`` / ``walk`` through shimmy, state observations flattened to float32 as Cup Catch's (17 and
+  24 values), dm_control's own 1000-step episodes (time limit, truncation) and rewards.
+- ``benchmarks/HalfCheetah-v5``: gymnasium's ``HalfCheetah-v5`` (MuJoCo, 17 values, forward-velocity
+  reward minus a control cost), with the raw-step time limit and action repeat of the other tasks.
 - ``benchmarks/AntMazeUMaze-v0``: gymnasium-robotics ``AntMaze_UMaze-v5`` without contact forces; the
   agent observes the torso's (x, y) followed by the ant's own state (the Dict's ``"observation"``: torso
   height, orientation, joint angles and all velocities), 29 values as in the thesis (S in R^29, §3.4.7):
@@ -28,6 +33,12 @@ from sb3_aif.envs.wrappers import ActionRepeat
 
 CUP_CATCH_ID = "benchmarks/CupCatch-v0"
 ANT_MAZE_ID = "benchmarks/AntMazeUMaze-v0"
+#: Gymnasium ids of the flattened dm_control tasks -> (domain, task).
+DMC_TASKS = {
+    "benchmarks/DMC-cheetah-run-v0": ("cheetah", "run"),
+    "benchmarks/DMC-walker-walk-v0": ("walker", "walk"),
+}
+HALF_CHEETAH_ID = "benchmarks/HalfCheetah-v5"
 
 #: gymnasium-robotics' U-maze with a fixed start ("r") in the top-left corridor and the (unused) goal at
 #: the end of the U ("g"); 1 = wall, 0 = free.
@@ -85,12 +96,50 @@ def make_cup_catch(
     :param action_repeat: raw steps per agent decision.
     :param render_mode: gymnasium render mode (shimmy's: ``"rgb_array"``, ``"human"``, ...).
     """
+    env = TimeLimit(
+        CupSuccess(flat_dmc("ball_in_cup", "catch", render_mode)), max_episode_steps=episode_steps
+    )
+    return ActionRepeat(env, action_repeat)
+
+
+def flat_dmc(domain: str, task: str, render_mode: str | None = None) -> gym.Env:
+    """A dm_control task through shimmy with float32 Box observations (the Dict flattened) and actions.
+
+    :param domain: dm_control domain (``"cheetah"``).
+    :param task: its task (``"run"``).
+    :param render_mode: gymnasium render mode (shimmy's).
+    """
     import shimmy  # noqa: F401  (registers dm_control/...)
 
     gym.register_envs(shimmy)
-    env = gym.make("dm_control/ball_in_cup-catch-v0", render_mode=render_mode)
-    env = Float32Action(Float32Observation(gym.wrappers.FlattenObservation(env)))
-    env = TimeLimit(CupSuccess(env), max_episode_steps=episode_steps)
+    env = gym.make(f"dm_control/{domain}-{task}-v0", render_mode=render_mode)
+    return Float32Action(Float32Observation(gym.wrappers.FlattenObservation(env)))
+
+
+def make_dmc(
+    domain: str, task: str, episode_steps: int = 1000, action_repeat: int = 2, render_mode: str | None = None
+) -> gym.Env:
+    """A flattened dm_control task; dm_control's own 1000-step limit ends longer episodes.
+
+    :param domain: dm_control domain.
+    :param task: its task.
+    :param episode_steps: raw environment steps per episode.
+    :param action_repeat: raw steps per agent decision.
+    :param render_mode: gymnasium render mode (shimmy's).
+    """
+    return ActionRepeat(TimeLimit(flat_dmc(domain, task, render_mode), episode_steps), action_repeat)
+
+
+def make_half_cheetah(
+    episode_steps: int = 1000, action_repeat: int = 1, render_mode: str | None = None
+) -> gym.Env:
+    """Gymnasium's ``HalfCheetah-v5`` with ``episode_steps`` raw steps per episode and the action repeat.
+
+    :param episode_steps: raw environment steps per episode.
+    :param action_repeat: raw steps per agent decision.
+    :param render_mode: gymnasium render mode.
+    """
+    env = gym.make("HalfCheetah-v5", max_episode_steps=episode_steps, render_mode=render_mode)
     return ActionRepeat(env, action_repeat)
 
 
@@ -169,6 +218,10 @@ def make_ant_maze(
 
 def register_task_envs() -> None:
     """Register the ids above (idempotent)."""
-    for env_id, factory in ((CUP_CATCH_ID, make_cup_catch), (ANT_MAZE_ID, make_ant_maze)):
+    factories = [(CUP_CATCH_ID, make_cup_catch, {}), (ANT_MAZE_ID, make_ant_maze, {})]
+    factories.append((HALF_CHEETAH_ID, make_half_cheetah, {}))
+    factories += [(i, make_dmc, dict(domain=d, task=t)) for i, (d, t) in DMC_TASKS.items()]
+    for env_id, factory, kwargs in factories:
         if env_id not in gym.envs.registry:
-            gym.register(id=env_id, entry_point=f"{__name__}:{factory.__name__}", max_episode_steps=None)
+            entry_point = f"{__name__}:{factory.__name__}"
+            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=None, kwargs=kwargs)

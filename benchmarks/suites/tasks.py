@@ -61,6 +61,21 @@ TASKS: dict[str, TaskSpec] = {
             reward_per_raw_step=True,
         ),
         TaskSpec(
+            "cheetah_run",
+            "benchmarks/DMC-cheetah-run-v0",
+            "dm_control cheetah run, state observations (needs dm-control, shimmy)",
+        ),
+        TaskSpec(
+            "walker_walk",
+            "benchmarks/DMC-walker-walk-v0",
+            "dm_control walker walk, state observations (needs dm-control, shimmy)",
+        ),
+        TaskSpec(
+            "half_cheetah",
+            "benchmarks/HalfCheetah-v5",
+            "gymnasium's HalfCheetah-v5: forward velocity minus control cost (needs mujoco)",
+        ),
+        TaskSpec(
             "ant_maze",
             "benchmarks/AntMazeUMaze-v0",
             "Ant in gymnasium-robotics' U-maze, no reward; score = maze coverage (needs gymnasium-robotics)",
