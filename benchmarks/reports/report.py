@@ -24,9 +24,10 @@ import numpy as np
 from benchmarks.harness import store
 from benchmarks.harness.machine import describe_commit, describe_machine
 from benchmarks.harness.store import JobRecords
-from benchmarks.reports import ch4_report, ch5_report
+from benchmarks.reports import ch4_report, ch5_report, standard_report
 from benchmarks.reports.claims import Verdict, claims_markdown, evaluate
 from benchmarks.reports.stats import BOOTSTRAP_REPS, interval, mean_std
+from benchmarks.reports.tables import markdown_table
 
 REPORT_NAME = "report.md"
 CURVES_NAME = "curves.png"
@@ -117,16 +118,6 @@ def table_rows(by_algorithm: dict[str, list[SeedSummary]]) -> list[dict[str, str
         for r in rows:
             del r["final maze coverage"]
     return rows
-
-
-def markdown_table(rows: list[dict[str, str]]) -> str:
-    """A GitHub markdown table of rows sharing the same keys."""
-    if not rows:
-        return "(no finished jobs)\n"
-    keys = list(rows[0])
-    lines = ["| " + " | ".join(keys) + " |", "|" + "|".join("---" for _ in keys) + "|"]
-    lines += ["| " + " | ".join(r[k] for k in keys) + " |" for r in rows]
-    return "\n".join(lines) + "\n"
 
 
 def _unique(values: list[Any]) -> list[Any]:
@@ -356,6 +347,8 @@ def write_report(results_dir: Path, suite: str, profile: str) -> tuple[Path, Pat
         return ch4_report.write_report(results_dir, profile)
     if suite == "ch5":
         return ch5_report.write_report(results_dir, profile)
+    if suite == "standard":
+        return standard_report.write_report(results_dir, profile)
     jobs = store.load_results(results_dir, suite, profile)
     by_task: dict[str, list[JobRecords]] = defaultdict(list)
     for j in jobs:
