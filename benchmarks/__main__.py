@@ -188,7 +188,8 @@ def report(results_dir: Path, suite: str | None, profile: str | None, echo: bool
         if echo:
             print(text)
         print(f"wrote {md} and {png}")
-    for p in sorted({p for _, p in pairs}):
+    # The thesis' claims read the thesis' suites; the standard suite has its own report and no claims.
+    for p in sorted({p for s, p in pairs if s != "standard"}):
         path, verdicts = write_claims(results_dir, p)
         print(f"wrote {path}: " + ", ".join(f"claim {v.claim} {v.verdict}" for v in verdicts))
     return 0

@@ -30,7 +30,9 @@ from benchmarks.harness.machine import describe_commit, describe_machine
 from benchmarks.harness.store import JobRecords
 from benchmarks.reports.stats import BOOTSTRAP_REPS, interval, mean_std
 from benchmarks.reports.tables import markdown_table
+from benchmarks.suites.profiles import PROFILES
 from benchmarks.suites.registry import SUITES
+from benchmarks.suites.tasks import TASKS
 
 ANCHORS_PATH = Path(__file__).resolve().parents[1] / "suites" / "anchors.csv"
 UNIT = "env steps (after action repeat)"
@@ -157,10 +159,10 @@ def _anchor_rows(anchors: list[Anchor], keys: list[str]) -> list[dict[str, str]]
     return rows
 
 
-def task_section(task: str, jobs: list[JobRecords], anchors: list[Anchor]) -> str:
+def task_section(task: str, profile: str, jobs: list[JobRecords], anchors: list[Anchor]) -> str:
     """Settings line, results table (ours, then the anchors) and unfinished jobs of one task."""
-    start = jobs[0].start
-    budget = start["budget_env_steps"]
+    settings = PROFILES[profile].settings(task, "standard")
+    budget = settings.env_steps
     task_anchors = [a for a in anchors if a.task == task]
     # The thresholds are fractions of the reference's return at our budget; none at another budget.
     reference = next(
@@ -169,11 +171,10 @@ def task_section(task: str, jobs: list[JobRecords], anchors: list[Anchor]) -> st
     lines = [
         f"## {task}",
         "",
-        f"`{start['env_id']}`: {start['episode_steps']}-step episodes, action repeat "
-        f"{start['action_repeat']} ({start['decisions_per_episode']} decisions per episode), budget "
-        f"{budget:,} {UNIT} = "
-        f"{start['total_timesteps']:,} decisions; return = mean over {start['eval_episodes']} deterministic "
-        f"evaluation episodes on a separate env at {budget:,} {UNIT}."
+        f"`{TASKS[task].env_id}`: {settings.episode_steps}-step episodes, action repeat "
+        f"{settings.action_repeat} ({settings.decisions} decisions per episode), budget "
+        f"{budget:,} {UNIT} = {settings.total_timesteps:,} decisions; return = mean over "
+        f"{settings.eval_episodes} deterministic evaluation episodes on a separate env at {budget:,} {UNIT}."
         + (f" {REFERENCE_AGENT}'s published return there: {reference:g}." if reference else ""),
         "",
     ]
@@ -225,7 +226,9 @@ def _header(profile: str, jobs: list[JobRecords]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_curves(by_task: dict[str, list[JobRecords]], anchors: list[Anchor], path: Path, title: str) -> None:
+def plot_curves(
+    by_task: dict[str, list[JobRecords]], anchors: list[Anchor], profile: str, path: Path
+) -> None:
     """One panel per task: evaluation return (mean over seeds, min-max band) and training episodes' return
     (thin) against env steps after action repeat; published returns as markers at their budget."""
     import matplotlib
@@ -239,10 +242,11 @@ def plot_curves(by_task: dict[str, list[JobRecords]], anchors: list[Anchor], pat
     fig, axes = plt.subplots(n_rows, n_cols, figsize=(6.4 * n_cols, 5.6 * n_rows), squeeze=False)
     for ax in axes.flat[len(tasks) :]:
         ax.axis("off")
-    markers = "os^Dv<>p"
+    agents = list(dict.fromkeys(a.agent for a in anchors))
+    marker = {agent: "os^Dv<>ph"[k % 9] for k, agent in enumerate(agents)}  # one marker per agent
     for ax, task in zip(axes.flat, tasks):
         jobs = [j for j in by_task[task] if j.evals]
-        budget = by_task[task][0].start["budget_env_steps"]
+        budget = PROFILES[profile].settings(task, "standard").env_steps
         by_algorithm: dict[str, list[JobRecords]] = defaultdict(list)
         for j in jobs:
             by_algorithm[j.start["algorithm"]].append(j)
@@ -259,16 +263,21 @@ def plot_curves(by_task: dict[str, list[JobRecords]], anchors: list[Anchor], pat
                 steps = [e["env_steps"] * repeat for e in j.episodes]
                 ax.plot(steps, [e["return"] for e in j.episodes], color=line.get_color(), lw=0.5, alpha=0.4)
             ax.plot([], [], color=line.get_color(), lw=0.5, alpha=0.6, label=f"{algorithm} training episodes")
-        for k, a in enumerate(a for a in anchors if a.task == task):
-            ax.plot([a.budget], [a.mean], markers[k % len(markers)], color="k", mfc="none", ms=7,
+        for a in (a for a in anchors if a.task == task):
+            ax.plot([a.budget], [a.mean], marker[a.agent], color="k", mfc="none", ms=7,
                     label=f"{a.agent} (published, {a.budget // 1000}k)")  # fmt: skip
         ax.set_title(task.replace("_", " "))
         ax.set_xlabel(UNIT)
         ax.set_ylabel("episode return")
         ax.set_xlim(0, budget * 1.04)
+        low, high = ax.get_ylim()
+        ax.set_ylim(min(low, 0.0), high + 0.04 * (high - min(low, 0.0)))  # from 0, markers unclipped
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
-    fig.suptitle(f"{title}: deterministic evaluation, mean over seeds (band: min-max); markers: published")
+    fig.suptitle(
+        f"suite standard, profile {profile}: deterministic evaluation, mean over seeds (band: min-max); "
+        "markers: published"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
@@ -280,15 +289,14 @@ def write_report(results_dir: Path, profile: str) -> tuple[Path, Path, str]:
     :return: the two paths and the markdown text.
     """
     jobs = [j for j in store.load_results(results_dir, "standard", profile) if j.start is not None]
-    order = SUITES["standard"].tasks
-    by_task: dict[str, list[JobRecords]] = {}
-    for j in sorted(jobs, key=lambda j: order.index(j.start["task"])):
-        by_task.setdefault(j.start["task"], []).append(j)
+    by_task: dict[str, list[JobRecords]] = {task: [] for task in SUITES["standard"].tasks}
+    for j in jobs:
+        by_task[j.start["task"]].append(j)
     anchors = load_anchors()
     out = Path(results_dir) / "standard" / profile
-    text = _header(profile, jobs) + "\n".join(task_section(t, by_task[t], anchors) for t in by_task)
+    text = _header(profile, jobs) + "\n".join(task_section(t, profile, by_task[t], anchors) for t in by_task)
     text += f"\n![evaluation returns against {UNIT}]({CURVES_NAME})\n"
     out.mkdir(parents=True, exist_ok=True)
     (out / REPORT_NAME).write_text(text)
-    plot_curves(by_task, anchors, out / CURVES_NAME, f"suite standard, profile {profile}")
+    plot_curves(by_task, anchors, profile, out / CURVES_NAME)
     return out / REPORT_NAME, out / CURVES_NAME, text
