@@ -9,12 +9,16 @@ import subprocess
 import time
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
+from stable_baselines3 import SAC
+from stable_baselines3.common.monitor import Monitor
 
 from benchmarks.harness import checkpoints, store
 from benchmarks.harness.jobs import Job, run_job
 from benchmarks.suites.profiles import PROFILES
+from sb3_aif import AIF, CHI
 
 JOB = Job("standard", "cheetah_run", "sac", 0, "test")
 ARGS = ("run", "--suite", "standard", "--profile", "test", "--task", "cheetah_run", "--algorithm", "sac")
@@ -91,3 +95,35 @@ def test_checkpoints_stay_out_of_git(repo):
     for path in (checkpoints.checkpoint_path(job_file), Path(f"{checkpoints.checkpoint_path(job_file)}.tmp")):
         ignored = subprocess.run(["git", "check-ignore", "-q", str(path)], cwd=repo)
         assert ignored.returncode == 0, f"{path} is not ignored"
+
+
+TINY = {
+    AIF: dict(ensemble_size=2, horizon=2, n_candidates=12, top_k=3, n_iterations=2, n_epochs=2,
+              policy_kwargs=dict(net_arch=[8], reward_net_arch=[8])),
+    CHI: dict(learning_starts=10, batch_size=8, ensemble_size=2, horizon=2, n_candidates=12, n_iterations=2,
+              n_epochs=2, policy_kwargs=dict(net_arch=[8], model_net_arch=[8], reward_net_arch=[8])),
+    SAC: dict(learning_starts=10, batch_size=8, policy_kwargs=dict(net_arch=[8])),
+}  # fmt: skip
+EPISODE = 20
+
+
+def pendulum() -> checkpoints.ResetSnapshot:
+    return checkpoints.ResetSnapshot(Monitor(gym.make("Pendulum-v1", max_episode_steps=EPISODE)))
+
+
+@pytest.mark.parametrize("model_class", list(TINY))
+def test_a_loaded_checkpoint_continues_as_the_saved_model_would_have(model_class, tmp_path):
+    model = model_class("MlpPolicy", pendulum(), seed=0, buffer_size=1000, **TINY[model_class])
+    model.learn(2 * EPISODE)
+    path = tmp_path / "job.ckpt"
+    checkpoints.save(path, model, model.get_env().envs[0], dict(log_offset=7))
+    model.learn(2 * EPISODE, reset_num_timesteps=False)
+    env = pendulum()
+    env.reset(seed=123)  # another state, which loading replaces with the saved episode's start
+    loaded, place, exact = checkpoints.load(path, env, "cpu")
+    assert place == dict(log_offset=7) and exact and loaded.num_timesteps == 2 * EPISODE
+    loaded.learn(2 * EPISODE, reset_num_timesteps=False)
+    done = slice(0, 4 * EPISODE)
+    # Same actions, so the same rewards and states, in the steps after the checkpoint.
+    np.testing.assert_array_equal(loaded.replay_buffer.actions[done], model.replay_buffer.actions[done])
+    np.testing.assert_array_equal(loaded.replay_buffer.rewards[done], model.replay_buffer.rewards[done])
