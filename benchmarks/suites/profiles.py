@@ -216,7 +216,7 @@ CPU = Profile(
         "aif@half_cheetah_run": dict(info_weight=0.1, horizon=15, learning_starts=5 * 50),
         "aif@half_cheetah_flip": dict(info_weight=0.1, horizon=15, learning_starts=5 * 50),
         "sac": {},
-        "sac_zoo": _ZOO_SAC,
+        "sac_zoo@mountain_car": _ZOO_SAC,
         "random": _RANDOM,
         "chi": _CPU_CHI,
         "chi@half_cheetah_run": dict(learning_starts=5 * 50),
@@ -227,6 +227,19 @@ CPU = Profile(
         "cem_mpc@half_cheetah_run": dict(learning_starts=5 * 50),
     },
 )
+
+#: The field's budget: 100k env steps after action repeat in 1000-step episodes, evaluated and checkpointed
+#: every 10k env steps (10 episodes); the thesis profile runs the same budget at the thesis' sizes.
+_STANDARD_TASKS = {
+    f"standard@{task}": TaskSettings(
+        episode_steps=1000, action_repeat=repeat, n_episodes=100, eval_every=10_000, checkpoint_every=10_000
+    )
+    for task, repeat in (("cheetah_run", 2), ("walker_walk", 2), ("cup_catch", 2), ("half_cheetah", 1))
+}
+
+#: rl-baselines3-zoo's tuned SAC for HalfCheetah-v4 (its hyperparams/sac.yml, ``mujoco-defaults``): SB3's
+#: defaults with 10000 random steps before learning; the zoo has no DMC entries.
+_ZOO_SAC_HALF_CHEETAH = dict(learning_starts=10_000)
 
 _THESIS_CHI = dict(
     ensemble_size=5,
@@ -256,6 +269,7 @@ THESIS = Profile(
         "cup_catch": TaskSettings(episode_steps=1000, action_repeat=4, n_episodes=50),
         # AntMaze_UMaze-v5's default 700 raw steps, action repeat 4; Fig. 3.3C: 35 episodes.
         "ant_maze": TaskSettings(episode_steps=700, action_repeat=4, n_episodes=35),
+        **_STANDARD_TASKS,
     },
     hyperparameters={
         # Thesis §3.4.6 defaults: hidden 400, lr 1e-3, 100 epochs, horizon 30, 700/70, 7 iterations.
@@ -293,7 +307,8 @@ THESIS = Profile(
         ),
         "aif@ant_maze": dict(ensemble_size=15, horizon=30, n_iterations=7, n_epochs=200, info_weight=1.0),
         "sac": {},
-        "sac_zoo": _ZOO_SAC,
+        "sac_zoo@mountain_car": _ZOO_SAC,
+        "sac_zoo@half_cheetah": _ZOO_SAC_HALF_CHEETAH,
         "random": _RANDOM,
         # Thesis §6.2.5 gives no sizes of its own; the §3.4.6 defaults (hidden 400, horizon 30, 700
         # candidates, 7 iterations, 100 epochs) for the model and planner, SB3's SAC defaults otherwise.
@@ -372,19 +387,6 @@ TEST = Profile(
         "cem_mpc": {**_model_only(_TEST_CHI), "top_k": 4, "batch_size": 32},
     },
 )
-
-#: The field's budget (thesis-independent): 100k env steps after action repeat in 1000-step episodes,
-#: evaluated and checkpointed every 10k env steps (10 episodes).
-_STANDARD_TASKS = {
-    f"standard@{task}": TaskSettings(
-        episode_steps=1000, action_repeat=repeat, n_episodes=100, eval_every=10_000, checkpoint_every=10_000
-    )
-    for task, repeat in (("cheetah_run", 2), ("walker_walk", 2), ("cup_catch", 2), ("half_cheetah", 1))
-}
-
-#: rl-baselines3-zoo's tuned SAC for HalfCheetah-v4 (its hyperparams/sac.yml, ``mujoco-defaults``): SB3's
-#: defaults with 10000 random steps before learning; the zoo has no DMC entries.
-_ZOO_SAC_HALF_CHEETAH = dict(learning_starts=10_000)
 
 STANDARD = Profile(
     name="standard",

@@ -49,7 +49,9 @@ def test_settings_refuse_intervals_that_split_an_episode():
 
 def test_zoo_sac_runs_only_where_the_zoo_tunes_it():
     assert [t for t in SUITE.tasks if "sac-zoo" in SUITE.algorithms_of(t)] == ["half_cheetah"]
-    assert PROFILES["standard"].algorithm_kwargs("sac_zoo", "half_cheetah") == dict(learning_starts=10_000)
+    for profile in ("standard", "thesis"):
+        assert PROFILES[profile].algorithm_kwargs("sac_zoo", "half_cheetah") == dict(learning_starts=10_000)
+    assert PROFILES["cpu"].algorithm_kwargs("sac_zoo", "mountain_car")["use_sde"]  # the zoo's Mountain Car
     assert PROFILES["standard"].algorithm_kwargs("sac", "cheetah_run") == {}  # SB3's defaults
 
 

@@ -27,9 +27,9 @@ def test_suite_jobs_follow_the_task_algorithms() -> None:
     assert ("ant_maze", "aif-info") in pairs and ("ant_maze", "sac") not in pairs
     assert ("mountain_car", "sac-zoo") in pairs and ("cup_catch", "sac-zoo") not in pairs
     assert {(j.task, j.algorithm) for j in SUITES["ch6"].jobs("cpu")} >= {("point_mass", "chi")}
-    # Every job of every suite has settings under cpu and thesis.
+    # Every job of every suite has settings under its own profile and thesis.
     for suite in SUITES.values():
-        for profile in ("cpu", "thesis"):
+        for profile in {suite.default_profile, "thesis"}:
             for job in suite.jobs(profile):
                 PROFILES[profile].settings(job.task, job.suite)
     assert PROFILES["cpu"].settings("mountain_car", "ch3").n_episodes == 20
@@ -83,14 +83,14 @@ def test_progress_bars_only_on_a_terminal(monkeypatch: pytest.MonkeyPatch) -> No
     assert not progress.wanted(quiet=False) and progress.job_bar(3, enabled=False) is None
 
 
-@pytest.mark.parametrize("profile", ["cpu", "thesis"])
+@pytest.mark.parametrize("profile", ["cpu", "standard", "thesis"])
 def test_every_agent_of_every_suite_builds(profile: str) -> None:
     from benchmarks.suites.algorithms import ALGORITHMS
     from benchmarks.suites.tasks import TASKS, make_env
 
     prof = PROFILES[profile]
     for suite in SUITES.values():
-        if suite.kind != "jobs":
+        if suite.kind != "jobs" or profile not in (suite.default_profile, "thesis"):
             continue
         for job in suite.jobs(profile, seeds=[0]):
             task, algorithm = TASKS[job.task], ALGORITHMS[job.algorithm]
