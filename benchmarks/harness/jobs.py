@@ -149,6 +149,8 @@ def _run_job(
                     decisions=int(model.num_timesteps),
                     episodes=recorder.episodes,
                     exact=exact,
+                    commit=commit_info(),
+                    machine=machine_info(),
                     resumed_at=store.now(),
                 )
             )

@@ -206,6 +206,9 @@ def _header(profile: str, jobs: list[JobRecords]) -> str:
     commits: dict[str, int] = defaultdict(int)
     for s in starts:
         commits[describe_commit(s.get("commit"))] += 1
+    resumed: dict[str, int] = defaultdict(int)
+    for r in (r for j in jobs for r in j.resumes):
+        resumed[describe_commit(r.get("commit"))] += 1
     machines = {describe_machine(s.get("machine", {})) for s in starts}
     lines = [
         f"# Standard benchmarks: profile `{profile}`",
@@ -213,6 +216,11 @@ def _header(profile: str, jobs: list[JobRecords]) -> str:
         f"- generated: {store.now()} by `python -m benchmarks report --suite standard --profile {profile}`",
         f"- jobs: {len(finished)} finished, {len(jobs) - len(finished)} unfinished",
         "- commit: " + "; ".join(f"{c} ({n} jobs)" for c, n in sorted(commits.items())),
+        *(
+            ["- resumed from checkpoints by: " + "; ".join(f"{c} ({n}x)" for c, n in sorted(resumed.items()))]
+            if resumed
+            else []
+        ),  # fmt: skip
         *(f"- machine: {m}" for m in sorted(machines)),
         "- threads per job: " + ", ".join(sorted({str(s.get("torch_threads")) for s in starts})),
         f"- unit: {UNIT}, i.e. simulator steps; decisions = env steps / action repeat",
