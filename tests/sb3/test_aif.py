@@ -43,7 +43,7 @@ def test_run_save_load_learn_again(tmp_path, train_freq):
     del model
     model = AIF.load(tmp_path / "aif", env=pendulum())
     model.learn(60, reset_num_timesteps=False)
-    assert model.num_timesteps >= 180  # episode train_freq completes whole episodes
+    assert model.num_timesteps == 180  # learn(n) stops at n, whatever train_freq counts
 
 
 @pytest.mark.parametrize("train_freq", [(1, "fortnight"), (1.5, "step")])
@@ -169,7 +169,7 @@ def test_multi_env_plans_in_one_batch_and_learns():
     vec_env = make_vec_env(lambda: pendulum(), n_envs=2)
     model = AIF("MlpPolicy", vec_env, seed=0, **TINY)
     assert model.train_freq.frequency == 50 and model.train_freq.unit.value == "step"
-    model.learn(160)  # two rollouts of one episode per env (50 vectorised steps x 2 envs)
+    model.learn(200)  # two rollouts of one episode per env (50 vectorised steps x 2 envs)
     assert model.n_model_fits == 2 and model.num_timesteps == 200
     assert model.policy._warm_start.shape[0] == 2
 
@@ -177,7 +177,7 @@ def test_multi_env_plans_in_one_batch_and_learns():
 @pytest.mark.parametrize("objective", ["efe", "reward", "variance", "info", "random"])
 def test_every_objective_runs(objective):
     model = AIF("MlpPolicy", pendulum(), objective=objective, preferred_reward=0.0, **TINY)
-    model.learn(60, log_interval=100)  # a random episode, a fit, a planned episode, a fit
+    model.learn(100, log_interval=100)  # a random episode, a fit, a planned episode, a fit
     assert model.n_model_fits == (0 if objective == "random" else 2)
     assert ("plan/time_ms" in model.logger.name_to_value) == (objective != "random")
 
