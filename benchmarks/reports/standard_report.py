@@ -12,8 +12,9 @@ anchors report):
 - beside them the published rows of :data:`ANCHORS_PATH` (agent, budget, mean, seeds, source): in the
   tables and as markers on the curves, never in our statistics.
 
-Curves: evaluation return against env steps (after action repeat), mean over the seeds with a min-max
-band, and the training episodes' returns (thin) beside them.
+Curves: evaluation return against env steps (after action repeat), mean over the finished seeds with a
+min-max band (the running seeds' while none has finished), and the training episodes' returns (thin)
+beside them.
 """
 
 from __future__ import annotations
@@ -259,11 +260,15 @@ def plot_curves(
         for j in jobs:
             by_algorithm[j.start["algorithm"]].append(j)
         for algorithm, algo_jobs in sorted(by_algorithm.items()):
+            # The finished seeds (as the table); a running job's curve only while none has finished.
+            finished = [j for j in algo_jobs if j.finished]
+            state = "" if finished else ", running"
+            algo_jobs = finished or algo_jobs
             n = min(len(j.evals) for j in algo_jobs)  # points every seed has reached
             x = eval_curve(algo_jobs[0])[0][:n]
             y = np.stack([eval_curve(j)[1][:n] for j in algo_jobs])
             (line,) = ax.plot(
-                x, y.mean(0), "-o", ms=3, lw=1.5, label=f"{algorithm} eval ({len(algo_jobs)} seeds)"
+                x, y.mean(0), "-o", ms=3, lw=1.5, label=f"{algorithm} eval ({len(algo_jobs)} seeds{state})"
             )
             ax.fill_between(x, y.min(0), y.max(0), color=line.get_color(), alpha=0.2, lw=0)
             for j in algo_jobs:
