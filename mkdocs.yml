@@ -25,6 +25,7 @@ nav:
       - RL Baselines3 Zoo: guides/zoo.md
       - Performance: guides/performance.md
       - Benchmarks: guides/benchmarks.md
+      - Standard benchmarks: guides/standard_benchmarks.md
       - Design: guides/design.md
 validation:
   omitted_files: warn

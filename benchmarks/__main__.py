@@ -136,7 +136,8 @@ def select_jobs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> li
     jobs = suite.jobs(profile, args.task, args.algorithm, args.seeds)
     if not jobs:
         parser.error(f"no jobs: suite {args.suite!r} runs none of those algorithms on those tasks")
-    missing = sorted({j.task for j in jobs} - set(PROFILES[profile].tasks))
+    known = set(PROFILES[profile].tasks)
+    missing = sorted({j.task for j in jobs if j.task not in known and f"{args.suite}@{j.task}" not in known})
     if missing:
         parser.error(f"profile {profile!r} has no settings for task(s) {', '.join(missing)}")
     return jobs
@@ -190,7 +191,8 @@ def report(results_dir: Path, suite: str | None, profile: str | None, echo: bool
         if echo:
             print(text)
         print(f"wrote {md} and {png}")
-    for p in sorted({p for _, p in pairs}):
+    # The thesis' claims read the thesis' suites; the standard suite has its own report and no claims.
+    for p in sorted({p for s, p in pairs if s != "standard"}):
         path, verdicts = write_claims(results_dir, p)
         print(f"wrote {path}: " + ", ".join(f"claim {v.claim} {v.verdict}" for v in verdicts))
     committed = Path(results_dir).resolve() == DEFAULT_RESULTS

@@ -10,7 +10,7 @@ import torch as th
 from aif_core import CompiledRollout
 from sb3_aif import AIF, CHI
 
-SMALL = dict(ensemble_size=2, horizon=4, n_candidates=12, n_iterations=2, learning_starts=20, seed=0)
+SMALL = dict(ensemble_size=2, horizon=2, n_candidates=12, n_iterations=2, learning_starts=20, seed=0)
 
 
 def _model(cls, **kwargs):
@@ -23,7 +23,7 @@ def _model(cls, **kwargs):
 
 def _scores_with_and_without(policy, option, off):
     """Scores of the same candidates and draws with the policy's ``option`` as built, then set to ``off``."""
-    states, actions = th.randn(3, 3), th.rand(3, 12, 4, 1) * 2 - 1
+    states, actions = th.randn(3, 3), th.rand(3, 12, 2, 1) * 2 - 1
     scores = []
     with th.no_grad():
         for _ in range(2):
