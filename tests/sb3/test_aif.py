@@ -272,7 +272,8 @@ def test_aif_reaches_the_sparse_mountain_car_goal_within_three_planned_episodes(
         def _on_step(self) -> bool:
             if self.locals["dones"][0]:
                 successes.append(bool(self.locals["infos"][0].get("is_success")))
-            return len(successes) < 4  # the random seed episode and three planned ones
+            # The random seed episode and up to three planned ones; the first success ends the search.
+            return len(successes) < 4 and not any(successes[1:])
 
     model.learn(10_000, callback=Record())
     assert successes[0] is False  # random actions do not reach the goal in 100 decisions here
