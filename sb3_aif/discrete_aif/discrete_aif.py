@@ -142,6 +142,7 @@ class DiscreteAIF(BaseAlgorithm):
         device: th.device | str = "cpu",
         _init_setup_model: bool = True,
     ) -> None:
+        given = locals()
         if strategy not in STRATEGIES:
             raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
         if discretizer is not None and n_observations is None:
@@ -167,15 +168,9 @@ class DiscreteAIF(BaseAlgorithm):
             seed=seed,
             supported_action_spaces=(spaces.Discrete,),
         )
-        self.strategy, self.instrumental_weight = strategy, instrumental_weight
-        self.planner, self.policy_len, self.horizon = planner, policy_len, horizon
-        self.discount, self.sweeps, self.tolerance = discount, sweeps, tolerance
-        self.novelty_scale, self.precision = novelty_scale, precision
-        self.n_states, self.likelihood = n_states, likelihood
-        self.prior_concentration, self.random_prior = prior_concentration, random_prior
-        self.log_preferences, self.discretizer = log_preferences, discretizer
+        for name in _POLICY_ARGUMENTS:
+            setattr(self, name, given[name])
         self.absorbing_terminals = absorbing_terminals
-        self.n_observations = n_observations
         self._beliefs: th.Tensor | None = None
         if _init_setup_model:
             self._setup_model()
