@@ -5,11 +5,13 @@ algorithm learns for the same number of env steps per seed, with its defaults (D
 planner, nothing set per task). Every ``steps / CHECKPOINTS`` env steps the learner is paused for
 deterministic evaluation episodes on a separate env (DiscreteAIF carries its beliefs through ``predict``'s
 state); the learning curve is their mean return, the threshold step the first checkpoint whose mean
-reaches the task's threshold. Time per env step is learning time without the evaluations.
+reaches the task's threshold. Time per env step is learning time without the evaluations. The best possible
+return is the optimal policy's expected return, by value iteration on the env's own transition table.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from pathlib import Path
@@ -25,12 +27,13 @@ from benchmarks.harness.machine import commit_info, describe_commit, describe_ma
 from sb3_aif import DiscreteAIF
 
 #: task -> (gymnasium id, make kwargs, env steps of every run, threshold on the mean evaluation return).
-#: FrozenLake's 0.7 is a success rate (the optimal policy of the slippery 8x8 lake succeeds in about 0.65
-#: of its 100-step episodes); Taxi's 0 is a positive-return delivery; CliffWalking's -13 is the optimal
-#: return, and its episodes, which have no time limit of their own, end after 200 steps (as Taxi's).
+#: FrozenLake's 0.5 is a success rate, about four fifths of the best any policy reaches in the slippery 8x8
+#: lake's 100-step episodes (0.64, :func:`optimal_return`); Taxi's 0 is a positive-return delivery;
+#: CliffWalking's -13 is the optimal return, and its episodes, which have no time limit of their own, end
+#: after 200 steps (as Taxi's).
 TASKS: dict[str, tuple[str, dict[str, Any], int, float]] = {
-    "frozenlake8x8": ("FrozenLake-v1", {"map_name": "8x8"}, 6_000, 0.7),
-    "taxi": ("Taxi-v4", {}, 8_000, 0.0),
+    "frozenlake8x8": ("FrozenLake-v1", {"map_name": "8x8"}, 20_000, 0.5),
+    "taxi": ("Taxi-v4", {}, 10_000, 0.0),
     "cliffwalking": ("CliffWalking-v1", {"max_episode_steps": 200}, 2_000, -13.0),
 }
 ALGORITHMS = ("discrete_aif", "dqn", "ppo")
@@ -56,6 +59,26 @@ def evaluate(model: Any, env: gym.Env, episodes: int, seed: int) -> float:
             total, done = total + float(reward), terminated or truncated
         returns.append(total)
     return float(np.mean(returns))
+
+
+@functools.cache
+def optimal_return(task: str) -> float:
+    """The best expected return of an episode of ``task``: finite-horizon value iteration on the env's own
+    transition table ``P`` over its time limit, from its initial state distribution (a reference for the
+    table, which no agent is given)."""
+    env_id, kwargs, _, _ = TASKS[task]
+    env = gym.make(env_id, **kwargs)
+    table, limit = env.unwrapped.P, env.spec.max_episode_steps
+    value = np.zeros(len(table))
+    for _ in range(limit):
+        value = np.array(
+            [
+                max(sum(p * (r + (0.0 if done else value[s2])) for p, s2, r, done in outcomes)
+                    for outcomes in table[s].values())
+                for s in range(len(table))
+            ]
+        )  # fmt: skip
+    return float(env.unwrapped.initial_state_distrib @ value)
 
 
 class _Curve(BaseCallback):
@@ -96,7 +119,8 @@ def run_one(task: str, algorithm: str, seed: int, steps: int, eval_episodes: int
         task=task, algorithm=algorithm, seed=seed, steps=int(model.num_timesteps), learn_seconds=seconds,
         ms_per_step=1e3 * seconds / model.num_timesteps, train_episodes=len(train),
         train_return=float(np.mean(train)) if train else None, curve=curve.points,
-        eval_return=curve.points[-1][1], threshold=threshold, threshold_step=reached[0] if reached else None,
+        eval_return=curve.points[-1][1], eval_episodes=eval_episodes, threshold=threshold,
+        threshold_step=reached[0] if reached else None,
         commit=commit_info(), machine=machine_info(),
     )  # fmt: skip
 
@@ -106,7 +130,7 @@ def run_toy_text(
     seeds: tuple[int, ...],
     steps: int | None = None,
     tasks: tuple[str, ...] = tuple(TASKS),
-    eval_episodes: int = 20,
+    eval_episodes: int = 100,
 ) -> list[dict]:
     """Every task x algorithm x seed; each task into ``<out>/toy_text-<task>.json`` (a finished
     (algorithm, seed) already there is kept, so an interrupted run resumes).
@@ -126,8 +150,9 @@ def run_toy_text(
         mine = []
         for algorithm in ALGORITHMS:
             for seed in seeds:
+                key = (algorithm, seed, n_steps, eval_episodes)
                 old = [
-                    r for r in done if (r["algorithm"], r["seed"], r["steps"]) == (algorithm, seed, n_steps)
+                    r for r in done if (r["algorithm"], r["seed"], r["steps"], r.get("eval_episodes")) == key
                 ]
                 mine.append(old[0] if old else run_one(task, algorithm, seed, n_steps, eval_episodes))
                 print(json.dumps({k: v for k, v in mine[-1].items() if k != "curve"}), flush=True)
@@ -158,9 +183,9 @@ def _threshold_steps(rs: list[dict]) -> str:
 def markdown(records: list[dict], figure: str | None = None) -> str:
     """The comparison table (mean ± std over seeds) and, if given, the learning curves' figure."""
     lines = [
-        "| task | algorithm | env steps | seeds | final eval return | train return | threshold | "
-        "env steps to threshold | ms per env step |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| task | algorithm | env steps | seeds | final eval return | best possible | train return | "
+        "threshold | env steps to threshold | ms per env step |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for task in TASKS:
         for algorithm in ALGORITHMS:
@@ -169,8 +194,8 @@ def markdown(records: list[dict], figure: str | None = None) -> str:
                 continue
             final, train = _pm([r["eval_return"] for r in rs]), _pm([r["train_return"] for r in rs])
             lines.append(
-                f"| {task} | {algorithm} | {rs[0]['steps']} | {len(rs)} | {final} | {train} | "
-                f"{rs[0]['threshold']:g} | {_threshold_steps(rs)} | "
+                f"| {task} | {algorithm} | {rs[0]['steps']} | {len(rs)} | {final} | "
+                f"{optimal_return(task):.2f} | {train} | {rs[0]['threshold']:g} | {_threshold_steps(rs)} | "
                 f"{np.mean([r['ms_per_step'] for r in rs]):.2f} |"
             )
     if figure:
@@ -215,7 +240,8 @@ def write_report(out: Path) -> Path | None:
         [
             " ".join(__doc__.split("\n\n")[1].split()),
             "",
-            f"Seeds {sorted({r['seed'] for r in records})}; {CHECKPOINTS} checkpoints per run; "
+            f"Seeds {sorted({r['seed'] for r in records})}; {CHECKPOINTS} checkpoints per run of "
+            f"{', '.join(sorted({str(r.get('eval_episodes', 20)) for r in records}))} evaluation episodes; "
             "single-threaded torch; commits "
             f"{', '.join(sorted({describe_commit(r['commit']) for r in records}))}; "
             f"{describe_machine(records[0]['machine'])}.",

@@ -88,8 +88,8 @@ class DiscreteAIF(BaseAlgorithm):
         None: inf when "recursive", 1 when "enumerate".
     :param n_states: hidden states; None: one per observation with the identity likelihood.
     :param likelihood: known P(o | s) as an (O, S) array, None (identity) or "learn" (Dirichlet).
-    :param prior_concentration: initial concentration of every Dirichlet entry; None: 1 / S when
-        "recursive" (one pseudo-count per column), 1 when "enumerate".
+    :param prior_concentration: initial concentration of every Dirichlet entry; None: 0.1 / S when
+        "recursive" (a tenth of a pseudo-count per column), 1 when "enumerate".
     :param random_prior: initial concentrations uniform in (0, prior_concentration), as in the thesis.
     :param log_preferences: rho = ln P(o) over observations, or None to learn it as the mean reward on
         arriving at each observation ("enumerate") or of each (state, action) ("recursive"); instrumental

@@ -66,8 +66,8 @@ class DiscreteAIFPolicy(BasePolicy):
         None: inf when "recursive", 1 when "enumerate".
     :param n_states: hidden states S; None: S = O with the identity likelihood (fully observed).
     :param likelihood: a known P(o | s) as an (O, S) array, None for the identity, or "learn".
-    :param prior_concentration: initial Dirichlet concentration of every entry; None: 1 / S when
-        "recursive" (one pseudo-count per column, so a few visits make the mean model sharp), 1 when
+    :param prior_concentration: initial Dirichlet concentration of every entry; None: 0.1 / S when
+        "recursive" (a tenth of a pseudo-count per column, so one visit makes the mean model sharp), 1 when
         "enumerate".
     :param random_prior: draw the initial concentrations uniformly in (0, prior_concentration) (thesis
         §4.3.2 "randomly initialise"), instead of the constant.
@@ -121,7 +121,7 @@ class DiscreteAIFPolicy(BasePolicy):
         novelty_weight, instrumental_weight = strategy_weights(strategy, instrumental_weight)
         self.weights = (novelty_weight * novelty_scale, instrumental_weight)
         if prior_concentration is None:
-            prior_concentration = 1.0 / n_states if recursive else 1.0
+            prior_concentration = 0.1 / n_states if recursive else 1.0
         self.learn_likelihood = isinstance(likelihood, str)
         if self.learn_likelihood and likelihood != "learn":
             raise ValueError(f"likelihood must be an (O, S) array, None or 'learn', got {likelihood!r}")

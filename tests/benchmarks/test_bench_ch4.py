@@ -7,6 +7,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch as th
 
 from benchmarks.suites.ch4 import Ch4Config, learning_run, log_preferences, true_model
@@ -61,8 +62,39 @@ def test_toy_text_runs_every_algorithm_at_equal_steps(tmp_path: Path) -> None:
         reached = [s for s, v in r["curve"] if v >= r["threshold"]]
         assert r["threshold_step"] == (reached[0] if reached else None)
     assert load(tmp_path) == records
-    assert run_toy_text(tmp_path, (0,), steps=150, tasks=("cliffwalking",)) == records  # resumed, not rerun
+    resumed = run_toy_text(tmp_path, (0,), steps=150, tasks=("cliffwalking",), eval_episodes=1)
+    assert resumed == records  # resumed, not rerun
     assert "| cliffwalking | discrete_aif | 150 | 1 |" in markdown(records)
     report = write_report(tmp_path)
     assert report is not None and "| cliffwalking | ppo | 150 | 1 |" in report.read_text()
     assert (tmp_path / "toy_text.png").stat().st_size > 10_000
+
+
+def test_best_possible_return_of_each_task() -> None:
+    """Value iteration over the time limit against hand-worked and breadth-first optima."""
+    from collections import deque
+
+    import gymnasium as gym
+
+    from benchmarks.suites.toy_text import optimal_return
+
+    assert optimal_return("cliffwalking") == pytest.approx(-13.0)  # 13 moves around the cliff, -1 each
+    # Taxi is deterministic: the best return from a start is 20 minus the moves before the final drop-off.
+    table = gym.make("Taxi-v4").unwrapped.P
+    moves = {}
+    for start in range(500):
+        seen, queue = {start: 0}, deque([start])
+        while queue and start not in moves:
+            s = queue.popleft()
+            for ((_, s2, _, done),) in table[s].values():
+                if done:
+                    moves[start] = seen[s]
+                    break
+                if s2 not in seen:
+                    seen[s2] = seen[s] + 1
+                    queue.append(s2)
+    isd = gym.make("Taxi-v4").unwrapped.initial_state_distrib
+    expected = sum(p * (20 - moves[s]) for s, p in enumerate(isd) if p > 0)
+    assert optimal_return("taxi") == pytest.approx(expected)
+    lake = optimal_return("frozenlake8x8")
+    assert 0.5 < lake < 1.0  # slippery: no policy always reaches the goal within 100 steps

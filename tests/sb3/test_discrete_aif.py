@@ -83,9 +83,9 @@ def test_sb3_plumbing(tmp_path: Path) -> None:
     model = DiscreteAIF("MlpPolicy", venv, strategy="random", absorbing_terminals=False, seed=1)
     model.learn(200, callback=Count(), progress_bar=True)
     assert model.num_timesteps == 60  # the callback stopped it
-    # One count per transition on a prior of 1/S per entry; the step on which the callback stops is not
+    # One count per transition on a prior of 0.1/S per entry; the step on which the callback stops is not
     # learned (as in SB3).
-    assert float(model.policy.b.sum()) == pytest.approx(4 * 16 + 58)
+    assert float(model.policy.b.sum()) == pytest.approx(4 * 16 * 0.1 + 58)
     model.save(tmp_path / "m")
     loaded = DiscreteAIF.load(tmp_path / "m", env=venv)
     assert th.equal(loaded.policy.b, model.policy.b) and loaded.strategy == "random"
