@@ -11,11 +11,19 @@ plan also rolls its actor through the model once (:func:`aif_core.priors.amortis
 few dozen operators on one state each, pure dispatch, which compiling removes. The compiled forms compute
 the same values up to float rounding, the rollout's random draws included (inductor falls back to aten's
 random operators); compiling costs tens of seconds once per shape, so it pays off only after many plans
-(the performance guide of the docs gives the measured break-even).
+(the performance guide of the docs gives the measured break-even), and ``compile_rollout="auto"`` compiles
+only a run that will plan at least :data:`AUTO_COMPILE_PLANS` times.
+
+Inductor keeps what it compiled on disk (its FX-graph and kernel caches), so a later process with the same
+shapes loads the kernels instead of generating them and pays only for tracing. Its cache lives in
+``$TORCHINDUCTOR_CACHE_DIR`` where that is set, else in :func:`default_cache_dir`, under the user's cache
+folder, which outlives a reboot (inductor's own default is the temporary folder).
 """
 
 from __future__ import annotations
 
+import os
+import time
 import warnings
 from collections.abc import Callable
 from typing import Any
@@ -34,6 +42,19 @@ from aif_core.rollout import RolloutState, SequenceScores, member_fixed_rollout,
 #: horizon's graph with the Python wrapper.
 CHUNK_BLOCKS = 30
 
+#: ``compile_rollout="auto"`` compiles when a run will make at least this many plans: about the number after
+#: which the compiled plans have repaid a compile with a cold cache at the cpu profile's sizes on one thread
+#: (a 15-50 s compile against a saving of about 20 ms a plan), so that it pays on a machine that has never
+#: compiled these shapes, and more where the cache is warm.
+AUTO_COMPILE_PLANS = 2_000
+
+
+def default_cache_dir() -> str:
+    """Where inductor's caches go unless ``$TORCHINDUCTOR_CACHE_DIR`` says otherwise:
+    ``$XDG_CACHE_HOME/sb3_aif/torchinductor``, ``~/.cache/sb3_aif/torchinductor`` without it."""
+    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(root, "sb3_aif", "torchinductor")
+
 
 class _Compiled:
     """``fn`` through ``torch.compile``, falling back to ``fn`` for good when the compiler fails (see
@@ -45,6 +66,8 @@ class _Compiled:
         self.fn = fn
         self.label = label
         self.fallback_reason: str | None = None
+        #: Wall time of the calls that compiled a graph (each also ran it once), in seconds.
+        self.compile_seconds = 0.0
         self._compiled = th.compile(fn, backend=backend, mode=mode, dynamic=False)
         from torch._inductor import config  # loaded by th.compile's first call anyway; only then, here
 
@@ -57,9 +80,15 @@ class _Compiled:
         ``cpp_wrapper`` (see :meth:`CompiledRollout.__call__`)."""
         if self.fallback_reason is not None:
             return self.fn(*args)
+        from torch._dynamo.utils import counters
+
+        graphs, start = counters["stats"]["unique_graphs"], time.perf_counter()
         try:
             with self._options[cpp_wrapper]:
-                return self._compiled(*args)
+                result = self._compiled(*args)
+            if counters["stats"]["unique_graphs"] > graphs:
+                self.compile_seconds += time.perf_counter() - start
+            return result
         except Exception as exc:  # compiler or input? The eager form on the same inputs decides
             result = self.fn(*args)  # raises if the inputs are at fault
             self.fallback_reason = f"{type(exc).__name__}: {' '.join(str(exc).split())[:300]}"
@@ -93,6 +122,7 @@ class CompiledRollout:
     """
 
     def __init__(self, backend: str | Callable[..., Any] = "inductor", mode: str | None = None) -> None:
+        os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", default_cache_dir())
         self.backend = backend
         self.mode = mode
         self._rollout = _Compiled(member_fixed_rollout, "imagined rollout", backend, mode)
@@ -104,6 +134,11 @@ class CompiledRollout:
         """Why the rollout or the prior runs eagerly after a failed compilation, or None while both run
         compiled."""
         return self._rollout.fallback_reason or self._steps.fallback_reason or self._prior.fallback_reason
+
+    @property
+    def compile_seconds(self) -> float:
+        """Wall time spent in the calls that compiled (the rollout's and the prior's graphs), in seconds."""
+        return self._rollout.compile_seconds + self._steps.compile_seconds + self._prior.compile_seconds
 
     def __call__(self, *args: Any) -> SequenceScores:
         # Inductor's C++ wrapper calls the kernels from C++ instead of Python, saving a few microseconds a
@@ -143,11 +178,24 @@ class CompiledRollout:
         return self._prior(*args)
 
     @classmethod
-    def for_planning(cls, compile_rollout: bool, propagation: str) -> CompiledRollout | None:
+    def for_planning(
+        cls, compile_rollout: bool | str, propagation: str, plans: int | None = None
+    ) -> CompiledRollout | None:
         """The rollout a planner passes to :func:`aif_core.score_sequences` (and CHI's planners to
-        :func:`aif_core.priors.amortised_prior`): a compiled one with
-        ``compile_rollout`` (``ValueError`` for the mixture, whose member draws happen inside each step, so
-        only member-fixed particles have one), else None (the eager rollout)."""
+        :func:`aif_core.priors.amortised_prior`), or None for the eager rollout.
+
+        :param compile_rollout: True: a compiled one (``ValueError`` for the mixture, whose member draws
+            happen inside each step, so only member-fixed particles have one); False: None; "auto": a
+            compiled one where the particles are member-fixed and ``plans`` is at least
+            :data:`AUTO_COMPILE_PLANS`, else None (also while ``plans`` is not known yet).
+        :param propagation: the planner's particle propagation.
+        :param plans: the plans the run will make, where known.
+        """
+        if not (isinstance(compile_rollout, bool) or compile_rollout == "auto"):
+            raise ValueError(f"compile_rollout must be True, False or 'auto', got {compile_rollout!r}")
+        if compile_rollout == "auto":
+            member_fixed = propagation != "mixture"
+            return cls() if member_fixed and plans is not None and plans >= AUTO_COMPILE_PLANS else None
         if not compile_rollout:
             return None
         if propagation == "mixture":

@@ -169,6 +169,11 @@ class EFEPlanner(MPCPlannerBase):
         self.objective = objective
         self.n_particles = resolve_particles(n_particles, propagation, ensemble.n_members)
         self.propagation = propagation
+        if not isinstance(compile_rollout, bool):
+            raise ValueError(
+                f"compile_rollout must be True or False here, got {compile_rollout!r} (a planner in a "
+                "Collector pipeline does not know how many plans it will make, which 'auto' needs)"
+            )
         self.compiled_rollout = CompiledRollout.for_planning(compile_rollout, propagation)
         self.matmul_dtype = check_matmul_dtype(matmul_dtype)
         self.sequence_planner = SequencePlanner(

@@ -172,6 +172,7 @@ def _run_job(
                 env_steps=int(model.num_timesteps),
                 wall_time=wall,
                 eval_time=eval_time,
+                compile_seconds=_compile_seconds(model),
                 finished_at=store.now(),
             )
         )
@@ -180,6 +181,13 @@ def _run_job(
     if bar is not None:
         bar.close()
     return JobOutcome(job, "finished", wall, recorder.episodes)
+
+
+def _compile_seconds(model: BaseAlgorithm) -> float | None:
+    """Seconds this process spent compiling the agent's planner (``compile_rollout``), None where it plans
+    eagerly or does not plan."""
+    rollout = getattr(model.policy, "compiled_rollout", None)
+    return None if rollout is None else rollout.compile_seconds
 
 
 def _start_record(

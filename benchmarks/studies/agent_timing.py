@@ -2,7 +2,8 @@
 the workers that time an agent's plans in a checkout of this project (``python -m
 benchmarks.studies.throughput --baseline PATH``), so that a speedup over an earlier commit is measured in
 one run, plan by plan, each side in a fresh process of its own (a process that has run other planners, as
-the harness has, plans measurably slower than a fresh one).
+the harness has, plans measurably slower than a fresh one), and the first compiled plan of a fresh process
+(:func:`first_compiled_plan`).
 
 A worker runs this file as a script with its checkout first on the path, so it imports that checkout's
 ``benchmarks`` and libraries: eager, it needs only their ``ALGORITHMS``, ``PROFILES``, ``TASKS``,
@@ -96,13 +97,29 @@ class CheckoutPlans:
         self._worker.wait(timeout=60)
 
 
+def first_compiled_plan(algorithm: str, task: str, profile: str = "cpu") -> float:
+    """Seconds of the first compiled plan of a benchmark agent in a fresh process of this checkout on one
+    thread: tracing, then compiling or loading what inductor's on-disk cache holds for these shapes."""
+    checkout = Path(__file__).resolve().parents[2]
+    env = {**os.environ, "PYTHONPATH": str(checkout), "OMP_NUM_THREADS": "1"}
+    done = subprocess.run(
+        [sys.executable, __file__, algorithm, task, profile, "first"],
+        cwd=checkout, env=env, capture_output=True, text=True, check=True, timeout=900,
+    )  # fmt: skip
+    return float(next(line for line in done.stdout.splitlines() if line.startswith(_ANSWER))[len(_ANSWER) :])
+
+
 def _worker(algorithm: str, task: str, profile: str, mode: str) -> None:
     th.set_num_threads(1)
     policy, obs, env = benchmark_agent(algorithm, task, profile, "cpu")
-    if mode == "compiled":
+    if mode in ("compiled", "first"):
         from aif_core import CompiledRollout
 
         policy.compiled_rollout = CompiledRollout()
+    if mode == "first":
+        print(f"{_ANSWER}{plan_seconds(policy, obs)!r}", flush=True)
+        env.close()
+        return
     for _ in range(3):  # warm-up (and compile), as for the harness's in-process variants
         plan_seconds(policy, obs)
     for _ in sys.stdin:

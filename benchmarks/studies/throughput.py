@@ -62,7 +62,7 @@ from benchmarks.harness.machine import (
 )
 from benchmarks.harness.runners import REPO
 from benchmarks.harness.store import now, write_report
-from benchmarks.studies.agent_timing import CheckoutPlans, benchmark_agent, plan_seconds
+from benchmarks.studies.agent_timing import CheckoutPlans, benchmark_agent, first_compiled_plan, plan_seconds
 from benchmarks.studies.throughput_report import PEAK_TARGET, markdown
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
@@ -252,7 +252,8 @@ def decision_times(
 
     ``compile_s`` is the first compiled plan's time less an eager plan's, compiled with inductor's caches
     off (as on a fresh machine), and ``break_even_plans`` the plans after which the compiled path has saved
-    that time (None when it is not faster).
+    that time (None when it is not faster). ``warm_start_s`` is the first compiled plan of a fresh process
+    whose on-disk caches hold these shapes (a first fresh process fills them).
     """
     policy, obs, env = benchmark_agent(algorithm, task, profile, device)
 
@@ -273,6 +274,8 @@ def decision_times(
         policy.matmul_dtype, policy.compiled_rollout = None, rollout
         compiled.append(plan_seconds(policy, obs))
     env.close()
+    first_compiled_plan(algorithm, task, profile)  # fills inductor's on-disk caches if they were cold
+    warm_start_s = first_compiled_plan(algorithm, task, profile)
     eager_ms, compiled_ms = 1e3 * float(np.median(eager)), 1e3 * float(np.median(compiled))
     bfloat16_ms = 1e3 * float(np.median(low))
     compile_s = max(0.0, first - eager_first)
@@ -287,6 +290,7 @@ def decision_times(
         bfloat16_ms=bfloat16_ms,
         bfloat16_speedup=eager_ms / bfloat16_ms,
         compile_s=compile_s,
+        warm_start_s=warm_start_s,
         break_even_plans=int(np.ceil(1e3 * compile_s / saved_ms)) if saved_ms > 0 else None,
         fallback_reason=policy.compiled_rollout.fallback_reason,
     )

@@ -77,8 +77,9 @@ def markdown(result: dict[str, Any]) -> str:
         f"{decisions['agents'][0]['plans']} interleaved plans each)",
         "",
         "| agent | task | eager ms / plan | compiled ms / plan | speedup | compile s (cold caches) | "
-        "pays off after | bfloat16 matmuls, eager: ms / plan | speedup |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "pays off after | first plan of a fresh process, warm caches: s | bfloat16 matmuls, eager: ms / plan "
+        "| speedup |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for d in decisions["agents"]:
         pays = f"{d['break_even_plans']} plans" if d["break_even_plans"] is not None else "never"
@@ -86,7 +87,8 @@ def markdown(result: dict[str, Any]) -> str:
             pays += f" (fell back to eager: {d['fallback_reason']})"
         lines.append(
             f"| {d['algorithm']} | {d['task']} | {d['eager_ms']:.1f} | {d['compiled_ms']:.1f} | "
-            f"{d['speedup']:.2f} | {d['compile_s']:.1f} | {pays} | {d['bfloat16_ms']:.1f} | "
+            f"{d['speedup']:.2f} | {d['compile_s']:.1f} | {pays} | {_seconds(d.get('warm_start_s'))} | "
+            f"{d['bfloat16_ms']:.1f} | "
             f"{d['bfloat16_speedup']:.2f} |"
         )
     lines += baseline_lines(decisions)
@@ -144,3 +146,7 @@ def markdown(result: dict[str, Any]) -> str:
                 "",
             ]
     return "\n".join(lines)
+
+
+def _seconds(value: float | None) -> str:
+    return "not measured" if value is None else f"{value:.1f}"

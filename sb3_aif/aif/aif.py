@@ -86,10 +86,13 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
     :param n_elites: of the ``ensemble_size`` members trained, the ``n_elites`` best on the held-out split
         predict (PETS/MBPO's elites; needs ``holdout_ratio > 0``); None: all.
     :param compile_rollout: run the imagined rollout of "ts"/"mean" particles (the whole horizon) through
-        ``torch.compile`` (:class:`aif_core.CompiledRollout`): the same scores, faster once compiled;
-        compiling takes about a minute at the first plan (the docs' performance guide has the
-        measured break-even). Falls back to the eager rollout, with a warning, where compilation is
-        unavailable.
+        ``torch.compile`` (:class:`aif_core.CompiledRollout`): the same scores up to float rounding, faster
+        once compiled. True: always; False: never; "auto": from the first ``learn`` by whose end the model
+        will have planned :data:`aif_core.compiled.AUTO_COMPILE_PLANS` times (about the plans that repay a
+        compile with a cold cache; never for the mixture, which has no compiled form). Compiling takes 15-50 s
+        at the first plan, a few seconds where inductor's on-disk cache holds these shapes (the docs'
+        performance guide has the measurements and the cache's place). Falls back to the eager rollout, with a
+        warning, where compilation is unavailable.
     :param matmul_dtype: ``"bfloat16"`` or ``"float16"``: the planner's matmuls (ensemble and learned
         reward model) in that precision, states and scores in float32 (:mod:`aif_core.precision`); several
         times faster on GPUs and on CPUs with AMX at the thesis' model sizes, slower where the matmuls are
@@ -153,7 +156,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         patience: int | None = 5,
         reward_next_state: bool = True,
         n_elites: int | None = None,
-        compile_rollout: bool = False,
+        compile_rollout: bool | str = "auto",
         matmul_dtype: str | None = None,
         buffer_size: int = 1_000_000,
         learning_starts: int | None = None,

@@ -87,7 +87,8 @@ class AIFPolicy(ModelScoring, BasePolicy):
     :param reward_next_state: the learned reward model scores (s_t, a_t, s_{t+1}) instead of (s_t, a_t).
     :param n_elites: members that predict, the best by held-out error after each fit; None: all.
     :param compile_rollout: the imagined rollout through ``torch.compile``
-        (:class:`aif_core.CompiledRollout`).
+        (:class:`aif_core.CompiledRollout`): True, False, or "auto", which the algorithm's ``learn``
+        decides from its budget (:meth:`aif_core.CompiledRollout.for_planning`).
     :param matmul_dtype: the planner's matmuls in this precision (``"bfloat16"``, ``"float16"``, or None:
         the parameters'; :mod:`aif_core.precision`).
     :param reward_fn: known reward ``fn(s, a, s_next)`` in place of the learned reward model, or None.
@@ -118,7 +119,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
         propagation: str = "mean",
         reward_next_state: bool = True,
         n_elites: int | None = None,
-        compile_rollout: bool = False,
+        compile_rollout: bool | str = "auto",
         matmul_dtype: str | th.dtype | None = None,
         reward_fn: RewardFn | None = None,
     ) -> None:

@@ -144,10 +144,13 @@ class CHI(PlannedActing, SAC):
         predict (PETS/MBPO's elites; needs ``holdout_ratio > 0``); None: all.
     :param compile_rollout: run the imagined rollout of "ts"/"mean" particles (the whole horizon), and the
         actor's rollout through the model for the prior (eq. 6.25), through ``torch.compile``
-        (:class:`aif_core.CompiledRollout`): the same scores and prior, faster once compiled;
-        compiling takes about a minute at the first plan (the docs' performance guide has the
-        measured break-even). Each falls back to its eager form, with a warning, where compilation is
-        unavailable.
+        (:class:`aif_core.CompiledRollout`): the same scores and prior up to float rounding, faster once
+        compiled. True: always; False: never; "auto": from the first ``learn`` by whose end the model will
+        have planned :data:`aif_core.compiled.AUTO_COMPILE_PLANS` times (about the plans that repay a compile
+        with a cold cache; never for the mixture, which has no compiled form). Compiling takes 15-50 s at the
+        first plan, a few seconds where inductor's on-disk cache holds these shapes (the docs' performance
+        guide has the measurements and the cache's place). Each falls back to its eager form, with a warning,
+        where compilation is unavailable.
     :param matmul_dtype: ``"bfloat16"`` or ``"float16"``: the planner's matmuls in that precision, as for
         :class:`sb3_aif.AIF` (the ensemble and the learned reward model; SAC's networks stay float32). None:
         float32.
@@ -219,7 +222,7 @@ class CHI(PlannedActing, SAC):
         patience: int | None = 5,
         reward_next_state: bool = True,
         n_elites: int | None = None,
-        compile_rollout: bool = False,
+        compile_rollout: bool | str = "auto",
         matmul_dtype: str | None = None,
         model_train_freq: int | tuple[int, str] = (1, "episode"),
         reward_fn: RewardFn | None = None,

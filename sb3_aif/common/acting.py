@@ -22,22 +22,26 @@ from stable_baselines3.common.type_aliases import (
 )
 from stable_baselines3.common.vec_env import VecEnv
 
+from aif_core import CompiledRollout
 from sb3_aif.common.model_learning import check_step, fit_models, replay_transitions
 
 
 class PlannedActing:
     """Mixin for an ``OffPolicyAlgorithm`` whose policy plans and keeps its statistics in ``last_plan``.
 
-    Actions are random until :meth:`_random_until` says otherwise (SB3's warm-up, extended until the
-    models have been fitted); only the plan of the step being taken is logged (not, say, an evaluation's).
-    Every stored step, the episodes' last observations and the first ``reset()`` are checked for NaN or inf
-    (a ``ValueError`` naming the env and the step, rather than a model fitted on NaN), and :meth:`_on_dones`
-    lets the algorithm react to episode ends. ``learn(n)`` collects exactly ``n`` steps (rounded up to a
-    multiple of ``n_envs``), whatever ``train_freq`` counts (:meth:`collect_rollouts`); when a frequency
-    counts episodes, the env has no time limit and no episode ended in a whole ``learn`` call, a warning
-    says what did not happen (:meth:`_episode_counted_frequencies`). Loading refuses, with a message
-    saying what to do, a file that holds no model of this class, and a model trained with (or without) a
-    known ``reward_fn`` loaded without (or with) one.
+    Actions are random until :meth:`_random_until` says otherwise (SB3's warm-up, extended until the models
+    have been fitted); only the plan of the step being taken is logged (not, say, an evaluation's). Every
+    stored step, the episodes' last observations and the first ``reset()`` are checked for NaN or inf (a
+    ``ValueError`` naming the env and the step, rather than a model fitted on NaN), and :meth:`_on_dones` lets
+    the algorithm react to episode ends. With ``compile_rollout="auto"`` the first ``learn`` by whose end the
+    model will have planned :data:`aif_core.compiled.AUTO_COMPILE_PLANS` times (counting earlier calls that
+    did not reset the step count) compiles the imagined rollout, which then stays compiled. ``learn(n)``
+    collects exactly ``n`` steps (rounded up to a multiple of ``n_envs``), whatever ``train_freq`` counts
+    (:meth:`collect_rollouts`); when a frequency counts episodes, the env has no time limit and no episode
+    ended in a whole ``learn`` call, a warning says what did not happen
+    (:meth:`_episode_counted_frequencies`). Loading refuses, with a message saying what to do, a file that
+    holds no model of this class, and a model trained with (or without) a known ``reward_fn`` loaded without
+    (or with) one.
     """
 
     def _setup_learn(
@@ -50,6 +54,12 @@ class PlannedActing:
     ) -> tuple[int, BaseCallback]:
         out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         check_step(self.num_timesteps, self.n_envs, self._last_obs, source=" (from reset())")
+        if self.compile_rollout == "auto" and self.policy.compiled_rollout is None:
+            plans = -(
+                -self._total_timesteps // self.n_envs
+            )  # one a vectorised step, by the end of this learn
+            propagation = self.policy.propagation
+            self.policy.compiled_rollout = CompiledRollout.for_planning("auto", propagation, plans)
         return out
 
     def learn(self, total_timesteps: int, callback: MaybeCallback = None, *args: Any, **kwargs: Any) -> Any:

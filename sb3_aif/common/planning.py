@@ -65,7 +65,7 @@ class ModelScoring:
         n_elites: int | None = None,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
-        compile_rollout: bool = False,
+        compile_rollout: bool | str = False,
         matmul_dtype: str | th.dtype | None = None,
     ) -> None:
         """Set ``ensemble`` (``n_elites`` of its ``ensemble_size`` members predict), ``reward_model`` (None
@@ -75,7 +75,8 @@ class ModelScoring:
         ensemble, :func:`aif_core.rollout.resolve_particles`), and ``model_optimizer_class`` and
         ``model_optimizer_kwargs``, the model fits' optimizer and its keyword arguments but the learning
         rate (SB3's meaning of ``optimizer_kwargs``), and ``compiled_rollout``, the compiled imagined
-        rollout with ``compile_rollout`` (``ValueError`` for the mixture, which has none), else None, and
+        rollout with ``compile_rollout=True`` (``ValueError`` for the mixture, which has none), else None
+        (with "auto" until the algorithm's ``learn`` decides), and
         ``matmul_dtype``, the dtype of the planner's matmuls or None (:func:`aif_core.check_matmul_dtype`)."""
         self.ensemble = GaussianEnsemble(
             state_dim, action_dim, ensemble_size, net_arch, activation_fn, n_elites=n_elites

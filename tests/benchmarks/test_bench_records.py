@@ -58,6 +58,7 @@ def test_records_of_aif_and_sac_jobs(results_dir: Path) -> None:
         coverage = [r["coverage"] for r in episodes]
         assert coverage == sorted(coverage) and coverage[-1] > coverage[0]
         assert done["episodes"] == len(episodes) and done["env_steps"] == settings.total_timesteps
+        assert done["compile_seconds"] is None  # too few plans for compile_rollout="auto" to compile
         planned = [r for r in episodes if "plan_time_ms" in r]
         if algorithm == "aif":
             # Episode 1 is random; every later one is planned and carries the planner's statistics.

@@ -68,6 +68,7 @@ def test_decision_times_compare_eager_and_compiled_plans_of_a_benchmark_agent(on
     result = decision_times("aif", "mountain_car", profile="test", plans=2)
     assert result["fallback_reason"] is None
     assert result["eager_ms"] > 0 and result["compiled_ms"] > 0 and result["compile_s"] >= 0
+    assert result["warm_start_s"] > 0  # a fresh process's first compiled plan answered
     assert result["speedup"] == result["eager_ms"] / result["compiled_ms"]
     assert (
         result["bfloat16_ms"] > 0 and result["bfloat16_speedup"] == result["eager_ms"] / result["bfloat16_ms"]

@@ -4,6 +4,7 @@ draws included, and a clean fallback."""
 from __future__ import annotations
 
 import copy
+import os
 import pickle
 
 import pytest
@@ -166,13 +167,16 @@ def test_compiled_prior_is_the_eager_prior(models):
     ensemble, _ = models
     states = th.randn(4, 3)
     rollout = CompiledRollout()
+    seconds = []
     with th.no_grad():
         eager = amortised_prior(ensemble, _policy_fn, states, 5)
         for _ in range(2):  # compiling, then the cached graph
             compiled = amortised_prior(ensemble, _policy_fn, states, 5, rollout=rollout)
+            seconds.append(rollout.compile_seconds)
             for c, e in zip(compiled, eager):
                 th.testing.assert_close(c, e, rtol=1e-5, atol=1e-6)
     assert rollout.fallback_reason is None
+    assert seconds[0] > 0 and seconds[1] == seconds[0]  # the second call compiled nothing
     assert eager[0].std(1).min() > 0  # the imagined states moved the actor's mean along the horizon
 
 
@@ -194,6 +198,39 @@ def test_bad_inputs_raise_the_eager_error_and_keep_the_compiled_path(models):
     with th.no_grad(), pytest.raises(RuntimeError):
         rollout(*_rollout_args(models, th.randn(2, 7)))  # 7-d states for a 3-d model
     assert rollout.fallback_reason is None
+
+
+def test_inductor_caches_go_to_a_lasting_folder_unless_the_user_chose_one(monkeypatch, tmp_path):
+    monkeypatch.delenv("TORCHINDUCTOR_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    CompiledRollout(backend="aot_eager")
+    assert compiled_module.default_cache_dir() == str(tmp_path / "sb3_aif" / "torchinductor")
+    assert os.environ["TORCHINDUCTOR_CACHE_DIR"] == str(tmp_path / "sb3_aif" / "torchinductor")
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "mine"))
+    CompiledRollout(backend="aot_eager")
+    assert os.environ["TORCHINDUCTOR_CACHE_DIR"] == str(tmp_path / "mine")
+
+
+@pytest.mark.parametrize(
+    ("choice", "propagation", "plans", "compiles"),
+    [
+        (True, "ts", None, True),
+        (False, "ts", 10**6, False),
+        ("auto", "ts", None, False),  # the budget is not known yet
+        ("auto", "mean", compiled_module.AUTO_COMPILE_PLANS, True),
+        ("auto", "mean", compiled_module.AUTO_COMPILE_PLANS - 1, False),
+        ("auto", "mixture", 10**6, False),  # no compiled form
+    ],
+)
+def test_which_planners_get_a_compiled_rollout(choice, propagation, plans, compiles):
+    rollout = CompiledRollout.for_planning(choice, propagation, plans)
+    assert isinstance(rollout, CompiledRollout) if compiles else rollout is None
+
+
+@pytest.mark.parametrize("choice", ["yes", 1.0, None])
+def test_compile_rollout_refuses_other_values(choice):
+    with pytest.raises(ValueError, match="compile_rollout must be True, False or 'auto'"):
+        CompiledRollout.for_planning(choice, "ts")
 
 
 def test_a_compiled_rollout_copies_and_pickles_as_a_fresh_one():

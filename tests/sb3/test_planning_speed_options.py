@@ -8,6 +8,7 @@ import pytest
 import torch as th
 
 from aif_core import CompiledRollout
+from aif_core import compiled as compiled_module
 from sb3_aif import AIF, CHI
 
 SMALL = dict(ensemble_size=2, horizon=2, n_candidates=12, n_iterations=2, learning_starts=20, seed=0)
@@ -56,6 +57,20 @@ def test_chi_compiles_its_amortised_prior_with_the_rollout():
     assert rollout.fallback_reason is None
     for c, e in zip(compiled[0] + compiled[1], eager + eager):
         th.testing.assert_close(c, e, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("cls", [AIF, CHI])
+def test_auto_compiles_a_learn_whose_budget_repays_it(cls, monkeypatch):
+    monkeypatch.setattr(compiled_module, "AUTO_COMPILE_PLANS", 50)
+    model = _model(cls)  # compile_rollout="auto", the default
+    assert model.compile_rollout == "auto" and model.policy.compiled_rollout is None
+    model._setup_learn(49)
+    assert model.policy.compiled_rollout is None  # 49 plans would not repay a compile
+    model._setup_learn(50)
+    assert isinstance(model.policy.compiled_rollout, CompiledRollout)
+    mixture = _model(cls, propagation="mixture")
+    mixture._setup_learn(10**6)
+    assert mixture.policy.compiled_rollout is None  # the mixture has no compiled form
 
 
 @pytest.mark.parametrize("cls", [AIF, CHI])

@@ -219,6 +219,8 @@ def test_compiled_rollout_gives_the_eager_scores(make_world_model):
     th.testing.assert_close(compiled, eager, rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError, match="member-fixed"):
         _planner(make_world_model, compile_rollout=True, propagation="mixture")
+    with pytest.raises(ValueError, match="does not know how many plans it will make"):
+        _planner(make_world_model, compile_rollout="auto")
 
 
 _PRIORS = {
