@@ -21,7 +21,9 @@ action is then chosen by phi_u = softmax(gamma * q) as in eq. 4.10. At h = 1 the
 one-step -G; with ``novelty_weight = 0`` and ``discount < 1`` its limit is value iteration's fixed point.
 
 Every tensor may carry leading batch axes: concentrations (..., U, S, S) with columns ``b[..., u, :, s]``
-over the next state, values (..., U, S), state values (..., S).
+over the next state, values (..., U, S), state values (..., S). A model that puts the same prior
+concentration on every entry and has counted few transitions can instead be given as
+:class:`CountedTransitions`, whose backups cost the counted entries rather than U S^2.
 """
 
 from __future__ import annotations
@@ -55,21 +57,106 @@ def preference_value(transitions: th.Tensor, likelihood: th.Tensor, log_preferen
     return th.einsum("...uij,i->...uj", transitions, likelihood.T @ log_preferences)
 
 
-def backup(transitions: th.Tensor, step_value: th.Tensor, value: th.Tensor, discount: float) -> th.Tensor:
+class CountedTransitions:
+    """The Dirichlet means of a transition model with the same prior concentration c0 on every entry and a
+    few counted entries n^u[s', s] (a fully observed agent counts one entry a step):
+
+        E[theta]^u[s', s] = (c0 + n^u[s', s]) / alpha_0^u(s),   alpha_0^u(s) = S c0 + sum_s' n^u[s', s],
+
+    so that sum_s' E[theta]^u[s', s] v(s') = (c0 sum_s' v(s') + sum_{counted s'} n^u[s', s] v(s')) /
+    alpha_0^u(s) costs O(counted entries + U S) instead of the dense O(U S^2) (Taxi: 6 x 500 x 500 dense
+    against a few thousand counted entries).
+
+    :param n_actions: U.
+    :param n_states: S.
+    :param prior: c0, the prior concentration of every entry.
+    :param dtype: dtype of the expectations (the plan's); the counts are kept in float64.
+    """
+
+    def __init__(self, n_actions: int, n_states: int, prior: float, dtype: th.dtype = th.float32) -> None:
+        self.n_actions, self.n_states, self.prior, self.dtype = n_actions, n_states, float(prior), dtype
+        self.source = th.zeros(0, dtype=th.long)  # u * S + s of each counted entry
+        self.target = th.zeros(0, dtype=th.long)  # its s'
+        self.count = th.zeros(0, dtype=th.float64)
+        self._index: dict[int, int] = {}
+        self._weights: tuple[th.Tensor, th.Tensor] | None = None
+
+    @classmethod
+    def from_concentrations(
+        cls, b: th.Tensor, prior: float, dtype: th.dtype = th.float32
+    ) -> CountedTransitions:
+        """The counted entries b - c0 of concentrations b (U, S, S) that started at ``prior`` everywhere."""
+        n_actions, n_states, _ = b.shape
+        counted = cls(n_actions, n_states, prior, dtype)
+        u, s_next, s = (b != prior).nonzero(as_tuple=True)
+        counted.add(u, s_next, s, b[u, s_next, s] - prior)
+        return counted
+
+    def add(self, action: th.Tensor, next_state: th.Tensor, state: th.Tensor, count: th.Tensor) -> None:
+        """Count ``count`` more transitions s -> s' under u, for each (u, s', s) of the (K,) arguments."""
+        S = self.n_states
+        keys = ((action * S + state) * S + next_state).tolist()
+        known, fresh, fresh_keys = [], [], []
+        for k, key in enumerate(keys):
+            if key in self._index or key in fresh_keys:
+                known.append(k)
+            else:
+                fresh.append(k)
+                fresh_keys.append(key)
+        if fresh:
+            for key in fresh_keys:
+                self._index[key] = len(self._index)
+            fresh_t = th.tensor(fresh, dtype=th.long)
+            self.source = th.cat([self.source, (action * S + state)[fresh_t]])
+            self.target = th.cat([self.target, next_state[fresh_t]])
+            self.count = th.cat([self.count, count[fresh_t].to(th.float64)])
+        if known:
+            known_t = th.tensor(known, dtype=th.long)
+            entries = th.tensor([self._index[keys[k]] for k in known], dtype=th.long)
+            self.count.index_add_(0, entries, count[known_t].to(th.float64))
+        self._weights = None
+
+    def dense(self) -> th.Tensor:
+        """The means as a dense (U, S, S) tensor (for checks; the backups never build it)."""
+        U, S = self.n_actions, self.n_states
+        b = th.full((U * S, S), self.prior, dtype=th.float64)
+        b.index_put_((self.source, self.target), self.count, accumulate=True)
+        return (b / b.sum(-1, keepdim=True)).view(U, S, S).transpose(-1, -2).to(self.dtype)
+
+    def expectation(self, value: th.Tensor) -> th.Tensor:
+        """sum_s' E[theta]^u[s', s] v(s') for every (u, s): (U, S) from state values (S,)."""
+        if self._weights is None:
+            U, S = self.n_actions, self.n_states
+            total = th.full((U * S,), S * self.prior, dtype=th.float64).index_add_(0, self.source, self.count)
+            self._weights = (
+                (self.prior / total).to(self.dtype),
+                (self.count / total[self.source]).to(self.dtype),
+            )
+        prior_share, weights = self._weights
+        out = prior_share * value.sum(-1)
+        out.index_add_(0, self.source, weights * value[self.target])
+        return out.view(self.n_actions, self.n_states)
+
+
+def backup(
+    transitions: th.Tensor | CountedTransitions, step_value: th.Tensor, value: th.Tensor, discount: float
+) -> th.Tensor:
     """One step of the recursion: q(s, u) = c(s, u) + discount * sum_s' P(s' | s, u) v(s').
 
-    :param transitions: P(s' | s, u) as (..., U, S, S).
+    :param transitions: P(s' | s, u) as (..., U, S, S), or :class:`CountedTransitions` (no batch axes).
     :param step_value: c(s, u), (..., U, S).
     :param value: v(s') = max_u' q(s', u') of the next step, (..., S).
     :param discount: weight of the next step's value (1 in the thesis' sums; < 1 for an unbounded horizon).
     :return: q (..., U, S).
     """
+    if isinstance(transitions, CountedTransitions):
+        return th.add(step_value, transitions.expectation(value), alpha=discount)
     # A batched vector-matrix product (BLAS gemv); the equivalent einsum is several times slower on CPU.
-    return step_value + discount * (value[..., None, None, :] @ transitions).squeeze(-2)
+    return th.add(step_value, (value[..., None, None, :] @ transitions).squeeze(-2), alpha=discount)
 
 
 def recursive_efe(
-    transitions: th.Tensor,
+    transitions: th.Tensor | CountedTransitions,
     step_value: th.Tensor,
     horizon: int,
     discount: float = 1.0,
@@ -82,7 +169,8 @@ def recursive_efe(
     little, so a few backups bring it back to the fixed point); the loop stops early once no state value
     moves by more than ``tolerance``.
 
-    :param transitions: P(s' | s, u) as (..., U, S, S) (the Dirichlet means).
+    :param transitions: P(s' | s, u) as (..., U, S, S) (the Dirichlet means), or
+        :class:`CountedTransitions`.
     :param step_value: c(s, u) as (..., U, S).
     :param horizon: the most backups (the look-ahead, in steps, from ``value = 0``).
     :param discount: weight of each further step.
@@ -97,7 +185,7 @@ def recursive_efe(
     while backups < horizon:
         q = backup(transitions, step_value, v, discount)
         v_next, backups = q.amax(-2), backups + 1
-        converged = bool((v_next - v).abs().max() <= tolerance)
+        converged = th.allclose(v_next, v, rtol=0.0, atol=tolerance)  # max |v_next - v| <= tolerance
         v = v_next
         if converged:
             break

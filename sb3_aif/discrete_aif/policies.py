@@ -25,12 +25,22 @@ from aif_core.discrete import (
     transition_increment,
     transition_log_prior,
 )
-from aif_core.recursive_efe import preference_value, recursive_efe, transition_novelty
+from aif_core.recursive_efe import (
+    CountedTransitions,
+    preference_value,
+    recursive_efe,
+    transition_novelty,
+)
 
 #: ``discretizer(observation) -> int`` in [0, n_observations) for one (non-vectorised) observation.
 Discretizer = Callable[[Any], int]
 #: How -G is computed: the backward recursion (:mod:`aif_core.recursive_efe`) or enumerated policies.
 PLANNERS = ("recursive", "enumerate")
+#: Dense models of at least this many entries (U S^2) back up on their counted entries
+#: (:class:`aif_core.recursive_efe.CountedTransitions`): a dense backup of 2^16 float32 entries costs about as
+#: much as the counted form's extra operator dispatches (FrozenLake 8x8's 4 x 64 x 64 stays dense, Taxi's
+#: 6 x 500 x 500 is counted).
+COUNTED_ENTRIES = 1 << 16
 
 
 class DiscreteAIFPolicy(BasePolicy):
@@ -123,6 +133,13 @@ class DiscreteAIFPolicy(BasePolicy):
         if prior_concentration is None:
             prior_concentration = 0.1 / n_states if recursive else 1.0
         self.learn_likelihood = isinstance(likelihood, str)
+        # Identity likelihood: every belief is one-hot on its observation (eq. 4.7 with ln A = 0 or -inf).
+        self.fully_observed = likelihood is None
+        # A constant prior and one-hot beliefs: a large model's recursion runs on its counted entries alone.
+        large = n_actions * n_states**2 >= COUNTED_ENTRIES
+        self.counted = recursive and self.fully_observed and not random_prior and large
+        self.prior_concentration = float(prior_concentration)
+        self._counts: CountedTransitions | None = None
         if self.learn_likelihood and likelihood != "learn":
             raise ValueError(f"likelihood must be an (O, S) array, None or 'learn', got {likelihood!r}")
         if likelihood is None and n_states != n_observations:
@@ -190,7 +207,10 @@ class DiscreteAIFPolicy(BasePolicy):
     def infer(
         self, obs: th.Tensor, prev_belief: th.Tensor | None, prev_action: th.Tensor | None
     ) -> th.Tensor:
-        """Posterior beliefs (N, S) after ``obs`` (eq. 4.7-4.8); a uniform prior without a previous step."""
+        """Posterior beliefs (N, S) after ``obs`` (eq. 4.7-4.8); a uniform prior without a previous step.
+        Fully observed, the posterior is one-hot on the observation whatever the prior."""
+        if self.fully_observed:
+            return th.nn.functional.one_hot(obs, self.b.shape[-1]).to(th.float64)
         prior = None
         if prev_belief is not None and prev_action is not None:
             b = self.b.expand(obs.shape[0], *self.b.shape)
@@ -212,7 +232,10 @@ class DiscreteAIFPolicy(BasePolicy):
         :param mask: (N,) bool, envs whose transition counts (False after a reset: no transition).
         """
         weight = lr * mask.to(th.float64)
-        # Only the entries between states with belief mass change (one entry per env when fully observed).
+        if self.fully_observed:  # one entry per env: the observed states index the update directly
+            self._learn_observed(prev_belief.argmax(-1), action, obs, reward, weight, mask)
+            return
+        # Only the entries between states with belief mass change.
         rows, cols = ((x.sum(0) > 0).nonzero().squeeze(-1) for x in (belief, prev_belief))
         index = (action[:, None, None], rows[None, :, None], cols[None, None, :])
         increment = transition_increment(belief[:, rows], prev_belief[:, cols], weight, self.b[index])
@@ -230,6 +253,29 @@ class DiscreteAIFPolicy(BasePolicy):
             touched[action] = seen > 0
             self.refresh(touched)
 
+    def _learn_observed(
+        self,
+        state: th.Tensor,
+        action: th.Tensor,
+        arrived: th.Tensor,
+        reward: th.Tensor,
+        weight: th.Tensor,
+        mask: th.Tensor,
+    ) -> None:
+        """:meth:`learn_step` with one-hot beliefs: the same updates, each on the one entry a step changes."""
+        index = (action, arrived, state)
+        self.b.index_put_(index, weight * (self.b[index] > 0), True)  # pruned entries (b = 0) stay 0
+        if self.counted:
+            self.counts().add(action[mask], arrived[mask], state[mask], weight[mask])
+        if self.learn_preferences:
+            self.reward_sum.index_add_(0, arrived[mask], reward[mask].to(th.float64))
+            self.reward_count.index_add_(0, arrived[mask], th.ones_like(reward[mask], dtype=th.float64))
+        if self.recursive:
+            counted = mask.to(th.float64)
+            self.action_reward_sum.index_put_((action, state), reward.to(th.float64) * counted, True)
+            self.action_reward_count.index_put_((action, state), counted, True)
+            self._refresh_columns(action[mask], state[mask])
+
     def learn_absorbing(self, belief: th.Tensor, lr: float, mask: th.Tensor) -> None:
         """Learn s -> s under every action for the envs in ``mask`` (a terminal observation is absorbing).
 
@@ -240,14 +286,36 @@ class DiscreteAIFPolicy(BasePolicy):
         if not mask.any():
             return
         belief = belief[mask]
+        support = (belief.sum(0) > 0).nonzero().squeeze(-1)  # one state per env when fully observed
+        held = belief[:, support]
+        block = (support[:, None], support[None, :])
         for u in range(self.b.shape[0]):
-            self.b[u] += transition_increment(
-                belief, belief, lr, self.b[u].expand(belief.shape[0], -1, -1)
-            ).sum(0)
+            b_u = self.b[u]
+            b_u[block] += transition_increment(held, held, lr, b_u[block].expand(held.shape[0], -1, -1)).sum(
+                0
+            )
+        if self.counted:
+            n_actions, ended_states = self.b.shape[0], belief.argmax(-1)
+            states = ended_states.repeat(n_actions)
+            actions = th.arange(n_actions).repeat_interleave(ended_states.shape[0])
+            self.counts().add(actions, states, states, th.full_like(states, lr, dtype=th.float64))
         if self.recursive:
             ended = belief.sum(0) > 0
             self.terminal |= ended
             self.refresh(ended.expand_as(self.step_value))
+
+    def counts(self) -> CountedTransitions:
+        """The transition model as its counted entries (``counted`` models only), built from ``b`` when
+        first needed (also after loading) and then counted along with it."""
+        if self._counts is None:
+            self._counts = CountedTransitions.from_concentrations(
+                self.b, self.prior_concentration, self.step_value.dtype
+            )
+        return self._counts
+
+    def load_state_dict(self, state_dict: Any, strict: bool = True, assign: bool = False) -> Any:
+        self._counts = None  # counted afresh from the loaded concentrations
+        return super().load_state_dict(state_dict, strict, assign)
 
     # --- the recursion's plan ---------------------------------------------------------------------------
     def refresh(self, touched: th.Tensor | None = None) -> None:
@@ -261,7 +329,10 @@ class DiscreteAIFPolicy(BasePolicy):
         """
         if touched is None or self.learn_likelihood:
             touched = th.ones_like(self.step_value, dtype=th.bool)
-        u, s = touched.nonzero(as_tuple=True)
+        self._refresh_columns(*touched.nonzero(as_tuple=True))
+
+    def _refresh_columns(self, u: th.Tensor, s: th.Tensor) -> None:
+        """:meth:`refresh` of the columns (u[k], s[k]) (a column may repeat)."""
         columns = self.b[u, :, s].T  # (S', K): one Dirichlet per touched column
         trans = dirichlet_mean(columns)
         self.transitions[u, :, s] = trans.T.to(self.transitions.dtype)
@@ -286,7 +357,7 @@ class DiscreteAIFPolicy(BasePolicy):
         point). States seen to terminate have one-step values of 0 from then on."""
         warm = self.horizon is None
         self.q, self.value, _ = recursive_efe(
-            self.transitions,
+            self.counts() if self.counted else self.transitions,
             self.step_value,
             self.sweeps if warm else self.horizon,
             self.discount,
@@ -318,6 +389,8 @@ class DiscreteAIFPolicy(BasePolicy):
 
     def act(self, belief: th.Tensor, deterministic: bool) -> th.Tensor:
         """Actions (N,) for beliefs (N, S): argmax or a draw of phi_u; uniform for the "random" strategy."""
+        if self.recursive and math.isinf(self.precision) and self.strategy != "random":
+            return (belief @ self.q.T.to(belief.dtype)).argmax(-1)  # phi_u is one-hot: a draw is its argmax
         return select_actions(self.action_probabilities(belief), self.strategy == "random", deterministic)
 
     def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:

@@ -8,7 +8,7 @@ import pytest
 import torch as th
 
 from aif_core.discrete import dirichlet_mean, efe_terms, enumerate_policies, novelty_weights
-from aif_core.recursive_efe import preference_value, recursive_efe, transition_novelty
+from aif_core.recursive_efe import CountedTransitions, preference_value, recursive_efe, transition_novelty
 
 
 def _model(n_actions: int, n_states: int, seed: int) -> tuple[th.Tensor, th.Tensor]:
@@ -119,3 +119,44 @@ def test_a_warm_start_continues_the_recursion() -> None:
     assert th.allclose(q_warm, q_fresh, atol=1e-12)
     with pytest.raises(ValueError, match="horizon must be >= 1"):
         recursive_efe(p, c, horizon=0)
+
+
+def _counted_model(seed: int) -> tuple[th.Tensor, CountedTransitions]:
+    """Concentrations b of a constant prior plus a few counts, and the same model counted sparsely (added
+    in two calls, one of which repeats a new entry)."""
+    gen = th.Generator().manual_seed(seed)
+    n_actions, n_states, prior = 3, 6, 0.05
+    u = th.randint(n_actions, (20,), generator=gen)
+    s_next, s = th.randint(n_states, (20,), generator=gen), th.randint(n_states, (20,), generator=gen)
+    u[1], s_next[1], s[1] = u[0], s_next[0], s[0]  # a repeated entry within the first call
+    n = th.rand(20, generator=gen, dtype=th.float64) + 0.5
+    b = th.full((n_actions, n_states, n_states), prior, dtype=th.float64)
+    b.index_put_((u, s_next, s), n, accumulate=True)
+    counted = CountedTransitions(n_actions, n_states, prior, dtype=th.float64)
+    counted.add(u[:12], s_next[:12], s[:12], n[:12])
+    counted.add(u[12:], s_next[12:], s[12:], n[12:])
+    return b, counted
+
+
+def test_counted_transitions_are_the_dirichlet_means() -> None:
+    b, counted = _counted_model(0)
+    th.testing.assert_close(counted.dense(), dirichlet_mean(b))
+    rebuilt = CountedTransitions.from_concentrations(b, 0.05, dtype=th.float64)
+    th.testing.assert_close(rebuilt.dense(), dirichlet_mean(b))
+    assert len(rebuilt.count) == int((b != 0.05).sum())  # only the counted entries are kept
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_counted_backups_equal_dense_backups(seed: int) -> None:
+    b, counted = _counted_model(seed)
+    step_value = th.randn(3, 6, dtype=th.float64, generator=th.Generator().manual_seed(seed))
+    q, v, n = recursive_efe(dirichlet_mean(b), step_value, 40, 0.9, tolerance=1e-9)
+    q_c, v_c, n_c = recursive_efe(counted, step_value, 40, 0.9, tolerance=1e-9)
+    th.testing.assert_close(q_c, q)
+    th.testing.assert_close(v_c, v)
+    assert n_c == n
+    # More counts after a plan: the expectation's cached weights follow them.
+    counted.add(th.tensor([0]), th.tensor([1]), th.tensor([2]), th.tensor([4.0], dtype=th.float64))
+    b[0, 1, 2] += 4.0
+    value = th.randn(6, dtype=th.float64)
+    th.testing.assert_close(counted.expectation(value), (value @ dirichlet_mean(b)))

@@ -12,6 +12,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_aif  # noqa: F401  (registers the envs)
+from aif_core.discrete import dirichlet_mean, infer_states, select_actions, transition_log_prior
 from aif_core.recursive_efe import recursive_efe
 from sb3_aif import DiscreteAIF
 from sb3_aif.envs.chemotaxis import NEGATIVE, POSITIVE, RUN, TUMBLE, Chemotaxis
@@ -122,6 +123,35 @@ def test_incremental_plan_equals_a_plan_from_scratch() -> None:
     fixed = DiscreteAIF(env, horizon=3, discount=1.0, seed=1).learn(300).policy
     q3, _, _ = recursive_efe(fixed.transitions, fixed.step_value, 3, 1.0)
     assert th.allclose(fixed.q, q3)
+
+
+def test_a_large_fully_observed_model_plans_on_its_counted_entries(tmp_path: Path) -> None:
+    """Taxi's 6 x 500 x 500 model backs up on its counted transitions: the same model as the concentrations'
+    Dirichlet means, the same plan as the dense recursion, counted afresh after loading; beliefs are one-hot
+    and actions the argmax of phi_u, as the general path gives them."""
+    env = gym.make("Taxi-v4")
+    model = DiscreteAIF(env, seed=0).learn(400)
+    policy = model.policy
+    assert policy.counted and not DiscreteAIF(gym.make("FrozenLake-v1"), seed=0).policy.counted
+    counts = policy.counts()
+    assert len(counts.count) < 400  # a few hundred entries, not 1.5 million
+    th.testing.assert_close(counts.dense(), dirichlet_mean(policy.b).float())
+    th.testing.assert_close(counts.dense(), policy.transitions)
+    for _ in range(300):
+        policy.plan()
+    # Against float64 (float32's dense sums over 500 successors drift by ~1e-2 here, the counted ones less).
+    exact = dirichlet_mean(policy.b), policy.step_value.double()
+    q, _, _ = recursive_efe(*exact, 10_000, policy.discount, tolerance=1e-12)
+    th.testing.assert_close(policy.q.double(), q, rtol=1e-4, atol=1e-3)
+    obs = th.tensor([3, 77, 499])
+    prior = transition_log_prior(policy.b.expand(3, *policy.b.shape), policy.infer(obs, None, None), obs % 6)
+    th.testing.assert_close(policy.infer(obs, None, None), infer_states(policy.log_a, obs, prior))
+    belief = policy.infer(obs, None, None)
+    expected = select_actions(policy.action_probabilities(belief), False, deterministic=True)
+    assert th.equal(policy.act(belief, deterministic=False), expected)
+    model.save(tmp_path / "taxi")
+    loaded = DiscreteAIF.load(tmp_path / "taxi").policy
+    th.testing.assert_close(loaded.counts().dense(), counts.dense())
 
 
 @pytest.mark.parametrize(
