@@ -42,11 +42,12 @@ from aif_core.rollout import RolloutState, SequenceScores, member_fixed_rollout,
 #: horizon's graph with the Python wrapper.
 CHUNK_BLOCKS = 30
 
-#: ``compile_rollout="auto"`` compiles when a run will make at least this many plans: about the number after
-#: which the compiled plans have repaid a compile with a cold cache at the cpu profile's sizes on one thread
-#: (a 15-50 s compile against a saving of about 20 ms a plan), so that it pays on a machine that has never
-#: compiled these shapes, and more where the cache is warm.
-AUTO_COMPILE_PLANS = 2_000
+#: ``compile_rollout="auto"`` compiles when a run will make at least this many plans. At the cpu profile's
+#: sizes on one thread a compile with cold caches takes 15-50 s and saves 20-70 ms a plan (Half-Cheetah's
+#: planner least, Mountain Car's most), so it is about repaid here even on a machine that has never
+#: compiled these shapes; with inductor's on-disk caches warm a compile costs a few seconds, repaid within a
+#: few hundred plans.
+AUTO_COMPILE_PLANS = 1_000
 
 
 def default_cache_dir() -> str:

@@ -5,8 +5,9 @@ algorithm learns for the same number of env steps per seed, with its defaults (D
 planner, nothing set per task). Every ``steps / CHECKPOINTS`` env steps the learner is paused for
 deterministic evaluation episodes on a separate env (DiscreteAIF carries its beliefs through ``predict``'s
 state); the learning curve is their mean return, the threshold step the first checkpoint whose mean
-reaches the task's threshold. Time per env step is learning time without the evaluations. The best possible
-return is the optimal policy's expected return, by value iteration on the env's own transition table.
+reaches the task's threshold. Time per env step is learning time without the evaluations. The optimal
+policy's expected return comes from value iteration on the env's own transition table, over the start
+distribution; the mean over a finite set of evaluation starts can lie a little above it.
 """
 
 from __future__ import annotations
@@ -183,8 +184,8 @@ def _threshold_steps(rs: list[dict]) -> str:
 def markdown(records: list[dict], figure: str | None = None) -> str:
     """The comparison table (mean ± std over seeds) and, if given, the learning curves' figure."""
     lines = [
-        "| task | algorithm | env steps | seeds | final eval return | best possible | train return | "
-        "threshold | env steps to threshold | ms per env step |",
+        "| task | algorithm | env steps | seeds | final eval return | optimal policy's expected return | "
+        "train return | threshold | env steps to threshold | ms per env step |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for task in TASKS:

@@ -70,7 +70,7 @@ def test_toy_text_runs_every_algorithm_at_equal_steps(tmp_path: Path) -> None:
     assert (tmp_path / "toy_text.png").stat().st_size > 10_000
 
 
-def test_best_possible_return_of_each_task() -> None:
+def test_optimal_expected_return_of_each_task() -> None:
     """Value iteration over the time limit against hand-worked and breadth-first optima."""
     from collections import deque
 
