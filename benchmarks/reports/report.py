@@ -47,6 +47,8 @@ class SeedSummary:
     plan_time_ms: float | None
     wall_time: float
     final_maze_coverage: float | None = None
+    success_after_first: float | None = None
+    compile_seconds: float | None = None
 
 
 def summarise_seed(job: JobRecords) -> SeedSummary:
@@ -55,6 +57,7 @@ def summarise_seed(job: JobRecords) -> SeedSummary:
     returns = [e["return"] for e in eps]
     flags = [e["success"] for e in eps if e.get("success") is not None]
     first = next((e["episode"] for e in eps if e.get("success")), None)
+    later = [bool(e["success"]) for e in eps if first is not None and e["episode"] > first]
     coverage = [e["coverage"] for e in eps if "coverage" in e]
     maze = [e["maze_coverage"] for e in eps if "maze_coverage" in e]
     planned = [(e["plan_time_ms"], e["length"]) for e in eps if "plan_time_ms" in e]
@@ -72,6 +75,8 @@ def summarise_seed(job: JobRecords) -> SeedSummary:
         plan_time_ms=plan,
         wall_time=float(done.get("wall_time", eps[-1]["wall_time"] if eps else 0.0)),
         final_maze_coverage=maze[-1] if maze else None,
+        success_after_first=float(np.mean(later)) if later else None,
+        compile_seconds=done.get("compile_seconds"),
     )
 
 
@@ -108,15 +113,19 @@ def table_rows(by_algorithm: dict[str, list[SeedSummary]]) -> list[dict[str, str
                 "return IQM [95% CI] (n seeds)": str(interval(returns)),
                 "success rate": _pm(success),
                 "success rate [95% CI] (n seeds)": str(interval(success, "mean")) if success else "–",
+                "success after the first success": _pm([s.success_after_first for s in seeds]),
                 "final coverage": _pm([s.final_coverage for s in seeds]),
                 "plan ms / step": _pm([s.plan_time_ms for s in seeds], ".1f"),
                 "wall time s": _pm([s.wall_time for s in seeds], ".0f"),
+                "of which compiling s": _pm([s.compile_seconds for s in seeds], ".0f"),
                 "final maze coverage": _pm([s.final_maze_coverage for s in seeds]),
             }
         )
-    if all(r["final maze coverage"] == "–" for r in rows):  # only Ant Maze records it
-        for r in rows:
-            del r["final maze coverage"]
+    # Columns that no row fills: the maze coverage (Ant Maze only), compile times (compiled planners only).
+    for column in ("final maze coverage", "of which compiling s"):
+        if all(r[column] == "–" for r in rows):
+            for r in rows:
+                del r[column]
     return rows
 
 

@@ -22,8 +22,11 @@ SYNTHETIC = {
 }
 
 
-def write_synthetic(results_dir: Path, finished: bool = True, goal: bool = True) -> None:
-    """The SYNTHETIC jobs; ``goal=False`` records ``success=None``, as tasks without a goal do."""
+def write_synthetic(
+    results_dir: Path, finished: bool = True, goal: bool = True, compile_seconds: float | None = None
+) -> None:
+    """The SYNTHETIC jobs; ``goal=False`` records ``success=None``, as tasks without a goal do; AIF's done
+    records carry ``compile_seconds``."""
     for (algorithm, seed), episodes in SYNTHETIC.items():
         fields = dict(suite="quick", task="mountain_car", algorithm=algorithm, seed=seed, profile="test")
         path = results_dir / "quick" / "test" / "mountain_car" / algorithm / f"seed{seed}.jsonl"
@@ -48,8 +51,9 @@ def write_synthetic(results_dir: Path, finished: bool = True, goal: bool = True)
                     record["plan_time_ms"] = 5.0
                 w.write(record)
             if finished or algorithm == "aif":
+                compiled = compile_seconds if algorithm == "aif" else None
                 w.write(dict(type="done", **fields, episodes=3, env_steps=30, wall_time=3.0,
-                             finished_at="2026-01-01T00:01:00+00:00"))  # fmt: skip
+                             compile_seconds=compiled, finished_at="2026-01-01T00:01:00+00:00"))  # fmt: skip
 
 
 def test_report_tables_and_png(results_dir: Path) -> None:
@@ -62,13 +66,15 @@ def test_report_tables_and_png(results_dir: Path) -> None:
     row = next(line for line in text.splitlines() if line.startswith("| aif"))
     cells = [c.strip() for c in row.strip("|").split("|")]
     # seeds | episodes | first success | return/episode | IQM [CI] (n) | success | success [CI] (n) |
-    # coverage | plan | wall
+    # success after the first | coverage | plan | wall
     assert cells[1:4] == ["0, 1", "3, 3", "2, 3"]
     per_seed = [2 / 3, 1 / 3]
     assert cells[4] == f"{np.mean(per_seed):.2f} ± {np.std(per_seed, ddof=1):.2f}"
     assert cells[5] == "0.50 [0.33, 0.67] (n=2)"  # two seeds: the bootstrap spans their values
     assert cells[7] == "0.50 [0.33, 0.67] (n=2)"  # success rates 2/3 and 1/3
-    assert cells[8] == "0.30 ± 0.00" and cells[9] == "5.0 ± 0.0"
+    assert cells[8] == "1.00 ± 0.00"  # seed 0 succeeded in the one episode after its first; seed 1 had none
+    assert cells[9] == "0.30 ± 0.00" and cells[10] == "5.0 ± 0.0"
+    assert "compiling" not in text  # no job compiled
     assert "intervals of fewer than 5 seeds say little" in text
     assert not any(line.startswith("| sac") for line in text.splitlines())  # unfinished: not counted
     assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -86,6 +92,16 @@ def test_report_first_success_only_for_tasks_with_a_goal(results_dir: Path, goal
     assert ("an episode ends early at the goal" in text) is goal
 
 
+def test_report_shows_compile_times_where_a_job_compiled(results_dir: Path) -> None:
+    write_synthetic(results_dir, compile_seconds=12.0)
+    assert main(["report", "--results-dir", str(results_dir)]) == 0
+    lines = (results_dir / "quick" / "test" / "report.md").read_text().splitlines()
+    header = next(line for line in lines if line.startswith("| algorithm"))
+    assert header.rstrip(" |").endswith("of which compiling s")
+    assert next(line for line in lines if line.startswith("| aif")).endswith("| 12 ± 0 |")
+    assert next(line for line in lines if line.startswith("| sac")).endswith("| – |")
+
+
 def test_summarise_seed_first_success_and_plan_time(results_dir: Path) -> None:
     write_synthetic(results_dir)
     job = next(
@@ -93,6 +109,7 @@ def test_summarise_seed_first_success_and_plan_time(results_dir: Path) -> None:
     )
     s = summarise_seed(job)
     assert (s.first_success, s.episodes, s.success_rate) == (3, 3, pytest.approx(1 / 3))
+    assert s.success_after_first is None  # its first success was its last episode
     assert s.plan_time_ms == 5.0 and s.final_coverage == pytest.approx(0.3)
 
 
