@@ -70,7 +70,10 @@ class _Compiled:
         #: Wall time of the calls that compiled a graph (each also ran it once), in seconds.
         self.compile_seconds = 0.0
         self._compiled = th.compile(fn, backend=backend, mode=mode, dynamic=False)
+        from torch._dynamo.utils import counters  # loaded by th.compile already
         from torch._inductor import config  # loaded by th.compile's first call anyway; only then, here
+
+        self._graphs = counters["stats"]  # "unique_graphs" counts the graphs dynamo made in this process
 
         # Inductor's own random numbers would differ from eager's: it falls back to aten's while compiling,
         # so the compiled rollout draws what the eager one draws from the same generator state.
@@ -81,13 +84,11 @@ class _Compiled:
         ``cpp_wrapper`` (see :meth:`CompiledRollout.__call__`)."""
         if self.fallback_reason is not None:
             return self.fn(*args)
-        from torch._dynamo.utils import counters
-
-        graphs, start = counters["stats"]["unique_graphs"], time.perf_counter()
+        graphs, start = self._graphs["unique_graphs"], time.perf_counter()
         try:
             with self._options[cpp_wrapper]:
                 result = self._compiled(*args)
-            if counters["stats"]["unique_graphs"] > graphs:
+            if self._graphs["unique_graphs"] > graphs:
                 self.compile_seconds += time.perf_counter() - start
             return result
         except Exception as exc:  # compiler or input? The eager form on the same inputs decides

@@ -95,25 +95,19 @@ class CountedTransitions:
     def add(self, action: th.Tensor, next_state: th.Tensor, state: th.Tensor, count: th.Tensor) -> None:
         """Count ``count`` more transitions s -> s' under u, for each (u, s', s) of the (K,) arguments."""
         S = self.n_states
-        keys = ((action * S + state) * S + next_state).tolist()
-        known, fresh, fresh_keys = [], [], []
-        for k, key in enumerate(keys):
-            if key in self._index or key in fresh_keys:
-                known.append(k)
-            else:
-                fresh.append(k)
-                fresh_keys.append(key)
-        if fresh:
-            for key in fresh_keys:
+        source = action * S + state
+        entries, fresh = [], []
+        for k, key in enumerate((source * S + next_state).tolist()):
+            if key not in self._index:  # a new entry, from zero
                 self._index[key] = len(self._index)
-            fresh_t = th.tensor(fresh, dtype=th.long)
-            self.source = th.cat([self.source, (action * S + state)[fresh_t]])
-            self.target = th.cat([self.target, next_state[fresh_t]])
-            self.count = th.cat([self.count, count[fresh_t].to(th.float64)])
-        if known:
-            known_t = th.tensor(known, dtype=th.long)
-            entries = th.tensor([self._index[keys[k]] for k in known], dtype=th.long)
-            self.count.index_add_(0, entries, count[known_t].to(th.float64))
+                fresh.append(k)
+            entries.append(self._index[key])
+        if fresh:
+            new = th.tensor(fresh, dtype=th.long)
+            self.source = th.cat([self.source, source[new]])
+            self.target = th.cat([self.target, next_state[new]])
+            self.count = th.cat([self.count, th.zeros(len(fresh), dtype=th.float64)])
+        self.count.index_add_(0, th.tensor(entries, dtype=th.long), count.to(th.float64))
         self._weights = None
 
     def dense(self) -> th.Tensor:

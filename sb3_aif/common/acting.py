@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import math
 import pathlib
 import warnings
 from typing import Any
@@ -55,9 +56,8 @@ class PlannedActing:
         out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         check_step(self.num_timesteps, self.n_envs, self._last_obs, source=" (from reset())")
         if self.compile_rollout == "auto" and self.policy.compiled_rollout is None:
-            plans = -(
-                -self._total_timesteps // self.n_envs
-            )  # one a vectorised step, by the end of this learn
+            # One plan a vectorised step, counted to the end of this learn.
+            plans = math.ceil(self._total_timesteps / self.n_envs)
             propagation = self.policy.propagation
             self.policy.compiled_rollout = CompiledRollout.for_planning("auto", propagation, plans)
         return out

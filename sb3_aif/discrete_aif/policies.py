@@ -271,9 +271,9 @@ class DiscreteAIFPolicy(BasePolicy):
             self.reward_sum.index_add_(0, arrived[mask], reward[mask].to(th.float64))
             self.reward_count.index_add_(0, arrived[mask], th.ones_like(reward[mask], dtype=th.float64))
         if self.recursive:
-            counted = mask.to(th.float64)
-            self.action_reward_sum.index_put_((action, state), reward.to(th.float64) * counted, True)
-            self.action_reward_count.index_put_((action, state), counted, True)
+            taken = mask.to(th.float64)
+            self.action_reward_sum.index_put_((action, state), reward.to(th.float64) * taken, True)
+            self.action_reward_count.index_put_((action, state), taken, True)
             self._refresh_columns(action[mask], state[mask])
 
     def learn_absorbing(self, belief: th.Tensor, lr: float, mask: th.Tensor) -> None:
@@ -291,9 +291,9 @@ class DiscreteAIFPolicy(BasePolicy):
         block = (support[:, None], support[None, :])
         for u in range(self.b.shape[0]):
             b_u = self.b[u]
-            b_u[block] += transition_increment(held, held, lr, b_u[block].expand(held.shape[0], -1, -1)).sum(
-                0
-            )
+            entries = b_u[block]
+            increment = transition_increment(held, held, lr, entries.expand(len(held), -1, -1))
+            b_u[block] = entries + increment.sum(0)
         if self.counted:
             n_actions, ended_states = self.b.shape[0], belief.argmax(-1)
             states = ended_states.repeat(n_actions)
@@ -365,12 +365,16 @@ class DiscreteAIFPolicy(BasePolicy):
             self.tolerance if warm else 0.0,
         )
 
+    def _planned_neg_efe(self, belief: th.Tensor) -> th.Tensor:
+        """-G (N, U) of each first action from the recursion's plan, in expectation over the belief."""
+        return belief @ self.q.T.to(belief.dtype)
+
     def action_probabilities(self, belief: th.Tensor) -> th.Tensor:
         """phi_u (N, U) = softmax(precision * -G) (eq. 4.10): -G of each first action from the recursion's
         plan, in expectation over the belief, or over the enumerated policies, marginalised on the first
         action; the argmax (one-hot) at infinite precision."""
         if self.recursive:
-            neg_efe = belief @ self.q.T.to(belief.dtype)
+            neg_efe = self._planned_neg_efe(belief)
             if math.isinf(self.precision):
                 return th.nn.functional.one_hot(neg_efe.argmax(-1), neg_efe.shape[-1]).to(belief.dtype)
             return th.softmax(self.precision * neg_efe, -1)
@@ -390,7 +394,7 @@ class DiscreteAIFPolicy(BasePolicy):
     def act(self, belief: th.Tensor, deterministic: bool) -> th.Tensor:
         """Actions (N,) for beliefs (N, S): argmax or a draw of phi_u; uniform for the "random" strategy."""
         if self.recursive and math.isinf(self.precision) and self.strategy != "random":
-            return (belief @ self.q.T.to(belief.dtype)).argmax(-1)  # phi_u is one-hot: a draw is its argmax
+            return self._planned_neg_efe(belief).argmax(-1)  # phi_u is one-hot: a draw is its argmax
         return select_actions(self.action_probabilities(belief), self.strategy == "random", deterministic)
 
     def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
