@@ -170,14 +170,22 @@ def reward_loss(
     actions: th.Tensor,
     rewards: th.Tensor,
     next_states: th.Tensor | None = None,
+    expectile: float = 0.5,
 ) -> th.Tensor:
     """Squared error of the reward model on aligned (s_t, a_t[, s_{t+1}]) -> r_t, the NLL of N(f, 1) up to a
     constant.
 
     Measured in normalised reward units: the same minimiser, on a scale that suits Adam's step size.
+    With ``expectile`` tau other than 1/2 the error u = target - prediction is weighted |tau - 1(u < 0)|
+    (expectile regression): the minimiser is the tau-expectile of the targets given the inputs, above their
+    mean for tau > 1/2. At tau = 1/2 the weight is 1/2 everywhere, the plain squared error.
     """
     targets = model.reward_normalizer(rewards[..., None])[..., 0]
-    return 0.5 * (model.normalized(states, actions, next_states) - targets).square().mean()
+    error = targets - model.normalized(states, actions, next_states)
+    if expectile == 0.5:
+        return 0.5 * error.square().mean()
+    weight = th.where(error < 0, 1.0 - expectile, expectile)
+    return (weight * error.square()).mean()
 
 
 def fit_ensemble(
@@ -277,14 +285,18 @@ def fit_reward(
     min_improvement: float = 0.01,
     next_states: th.Tensor | None = None,
     make_optimizer: OptimizerFactory | None = None,
+    expectile: float = 0.5,
 ) -> FitResult:
     """Train the reward model on aligned rows (s_t, a_t[, s_{t+1}]) -> r_t by squared error (NLL of N(f, 1)).
 
     The losses returned are in normalised reward units (``holdout_mse`` is twice ``holdout_loss``).
 
     Arguments as for :func:`fit_ensemble`, with ``rewards`` of shape (N,) the reward of step t and
-    ``next_states`` (N, S) the states reached, needed by a model with ``next_state=True``.
+    ``next_states`` (N, S) the states reached, needed by a model with ``next_state=True``, and
+    ``expectile`` :func:`reward_loss`'s (1/2: the mean reward; the losses are then twice the weighted error).
     """
+    if not 0.0 < expectile < 1.0:
+        raise ValueError(f"expectile must be in (0, 1), got {expectile}")
     check_finite("reward data", states, actions, rewards)
     if next_states is not None:
         check_finite("reward data", next_states)
@@ -300,7 +312,7 @@ def fit_reward(
 
     def loss_of(rows: th.Tensor) -> th.Tensor:
         reached = None if nxt is None else nxt[rows]
-        return reward_loss(model, states[rows], actions[rows], rewards[rows], reached)
+        return reward_loss(model, states[rows], actions[rows], rewards[rows], reached, expectile)
 
     optimizer = _fit_optimizer(model, learning_rate, weight_decay, make_optimizer)
     best_state = None

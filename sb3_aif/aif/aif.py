@@ -21,6 +21,7 @@ from sb3_aif.common.construction import (
     check_replay_buffer_class,
     resolve_policy_and_env,
 )
+from sb3_aif.common.model_learning import replay_returns
 
 SelfAIF = TypeVar("SelfAIF", bound="AIF")
 
@@ -105,6 +106,17 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         frequency is then converted to ``n * episode length`` steps, read from the env's spec.
     :param reward_fn: a known reward ``fn(s, a, s_next) -> r`` on torch tensors in place of the learned
         reward model (thesis §3.4.5), or None.
+    :param terminal_value: add a learned value of the imagined final state, V(s_H), to each trajectory's
+        extrinsic sum: the discounted sum of the objective's per-step extrinsic values past the horizon
+        (for FEEF, -KL of eq. 3.18 per step), regressed after every model fit on the Monte Carlo returns of
+        the replay buffer's real rewards (:mod:`aif_core.value`). It lets the plan head for a goal further
+        away than ``horizon`` steps; the objective's weights are unchanged. False (the thesis): the plain
+        H-step sum.
+    :param gamma: the discount of that value (used only with ``terminal_value``).
+    :param value_expectile: the expectile tau of the returns that the value regresses (used only with
+        ``terminal_value``). The returns are the behaviour's, mostly exploring: from a state where one
+        episode in ten went on to the goal, the mean return is that of the nine that did not, while an upper
+        expectile stays near what the state can lead to (IQL's in-sample value). 1/2: the mean.
     :param action_noise: optional SB3 action noise added to planned actions while learning.
     :param replay_buffer_class: SB3's replay buffer class: None (``ReplayBuffer``) or a ``ReplayBuffer``
         subclass that keeps its arrays; others raise ``ValueError`` (the model fits read every stored
@@ -162,6 +174,9 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         learning_starts: int | None = None,
         train_freq: int | tuple[int, str] = (1, "episode"),
         reward_fn: RewardFn | None = None,
+        terminal_value: bool = False,
+        gamma: float = 0.99,
+        value_expectile: float = 0.9,
         action_noise: ActionNoise | None = None,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
@@ -195,10 +210,13 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
             patience=patience,
             n_elites=n_elites,
         )
+        if not 0.0 < value_expectile < 1.0:
+            raise ValueError(f"value_expectile must be in (0, 1), got {value_expectile}")
         super().__init__(
             policy,
             env,
             learning_rate,
+            gamma=gamma,
             buffer_size=buffer_size,
             learning_starts=0 if learning_starts is None else learning_starts,
             batch_size=batch_size,
@@ -223,6 +241,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         self.holdout_ratio = holdout_ratio
         self.cold_start = cold_start
         self.patience = patience
+        self.value_expectile = value_expectile
         #: Number of model fits so far; actions are random until the first.
         self.n_model_fits = 0
         if _init_setup_model:
@@ -268,10 +287,29 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         if not self.objective_config.plans:
             return
         self.policy.set_training_mode(True)
-        self._fit_world_models(batch_size, self.lr_schedule(self._current_progress_remaining))
+        learning_rate = self.lr_schedule(self._current_progress_remaining)
+        self._fit_world_models(batch_size, learning_rate)
+        if self.policy.value_model is not None:
+            self._fit_value(batch_size, learning_rate)
         self.policy.set_training_mode(False)
         self.n_model_fits += 1
         self.logger.record("train/n_model_fits", self.n_model_fits)
+
+    def _fit_value(self, batch_size: int, learning_rate: float) -> None:
+        """Fit ``policy.value_model`` to the discounted extrinsic returns of the whole replay buffer
+        (:func:`sb3_aif.common.model_learning.replay_returns`), with the model fits' settings."""
+        states, returns = replay_returns(
+            self.replay_buffer, self.policy.objective, self.gamma, self.device, self._vec_normalize_env
+        )
+        fit = self.policy.value_model.fit(
+            states, returns, n_epochs=self.n_epochs, batch_size=batch_size, learning_rate=learning_rate,
+            holdout_ratio=self.holdout_ratio, cold_start=self.cold_start, patience=self.patience,
+            make_optimizer=self.policy.make_model_optimizer, expectile=self.value_expectile,
+        )  # fmt: skip
+        self.policy.value_fitted.fill_(True)
+        self.logger.record("train/value_loss", fit.train_loss)
+        if fit.holdout_mse is not None:
+            self.logger.record("train/value_holdout_mse", fit.holdout_mse)
 
     def learn(
         self: SelfAIF,

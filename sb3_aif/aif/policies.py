@@ -26,6 +26,7 @@ from aif_core import (
 )
 from aif_core.rollout import SequenceScores
 from aif_core.validation import check_finite_observation, warn_non_finite_scores
+from aif_core.value import StateValueModel
 from sb3_aif.common.planning import ModelScoring, hidden_sizes
 
 #: AIF's planner and model arguments, listed once. :class:`sb3_aif.AIF` takes each under this name, keeps it
@@ -48,6 +49,8 @@ PLANNER_ARGUMENTS = (
     "compile_rollout",
     "matmul_dtype",
     "reward_fn",
+    "terminal_value",
+    "gamma",
 )
 
 
@@ -92,6 +95,10 @@ class AIFPolicy(ModelScoring, BasePolicy):
     :param matmul_dtype: the planner's matmuls in this precision (``"bfloat16"``, ``"float16"``, or None:
         the parameters'; :mod:`aif_core.precision`).
     :param reward_fn: known reward ``fn(s, a, s_next)`` in place of the learned reward model, or None.
+    :param terminal_value: keep a :class:`aif_core.value.StateValueModel` (``value_model``, the reward
+        model's hidden sizes) and add its V(s_H), the discounted extrinsic value past the horizon, to
+        every imagined trajectory's extrinsic sum once it has been fitted (``value_fitted``).
+    :param gamma: the discount of that value's returns.
     """
 
     def __init__(
@@ -122,8 +129,12 @@ class AIFPolicy(ModelScoring, BasePolicy):
         compile_rollout: bool | str = "auto",
         matmul_dtype: str | th.dtype | None = None,
         reward_fn: RewardFn | None = None,
+        terminal_value: bool = False,
+        gamma: float = 0.99,
     ) -> None:
         given = locals()
+        if terminal_value and not 0.0 <= gamma < 1.0:
+            raise ValueError(f"gamma must be in [0, 1) for a terminal value, got {gamma}")
         if features_extractor_class is not FlattenExtractor or features_extractor_kwargs:
             raise ValueError(
                 f"AIF accepts only features_extractor_class=FlattenExtractor without kwargs, got "
@@ -160,6 +171,9 @@ class AIFPolicy(ModelScoring, BasePolicy):
             action_dim, horizon, n_candidates, n_iterations, "cem", top_k, momentum=momentum,
             min_std=min_std, keep_elites=keep_elites,
         )  # fmt: skip
+        self.value_model = StateValueModel(state_dim, self.reward_net_arch) if terminal_value else None
+        #: Whether ``value_model`` has been fitted: an unfitted one adds nothing (and saves with the weights).
+        self.register_buffer("value_fitted", th.tensor(False))
         self._warm_start: th.Tensor | None = None
         #: Statistics of the last plan (time, best candidate's extrinsic and epistemic values), for logging.
         self.last_plan: dict[str, float] = {}
@@ -199,8 +213,10 @@ class AIFPolicy(ModelScoring, BasePolicy):
             init_mean = self._warm_start
         last: list[SequenceScores] = []
 
+        value = self.value_model if self.value_model is not None and bool(self.value_fitted) else None
+
         def score(actions: th.Tensor) -> th.Tensor:
-            last[:] = [self.score_sequences(states, actions, generator)]
+            last[:] = [self.score_sequences(states, actions, generator, terminal_value=value)]
             return last[0].score
 
         result = self.planner.plan(score, init_mean, generator=generator)

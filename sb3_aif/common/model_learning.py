@@ -12,8 +12,9 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import VecNormalize
 
-from aif_core import GaussianEnsemble, RewardModel, check_finite, fit_ensemble, fit_reward
+from aif_core import GaussianEnsemble, Objective, RewardModel, check_finite, fit_ensemble, fit_reward
 from aif_core.training import OptimizerFactory
+from aif_core.value import extrinsic_returns
 
 
 def check_step(
@@ -80,6 +81,34 @@ def replay_transitions(
         return th.as_tensor(np.asarray(array)[valid], dtype=th.float32, device=device)
 
     return rows(obs), rows(buffer.actions[:n]), rows(next_obs), rows(rewards)
+
+
+def replay_returns(
+    buffer: ReplayBuffer,
+    objective: Objective,
+    gamma: float,
+    device: th.device,
+    vec_normalize: VecNormalize | None = None,
+) -> tuple[th.Tensor, th.Tensor]:
+    """Every stored state s_t with the discounted return of the objective's extrinsic values from it
+    (:func:`aif_core.value.extrinsic_returns`): the targets of a :class:`aif_core.value.StateValueModel`.
+
+    The buffer is read in time order per env (oldest row first when it has wrapped). The rewards are the
+    buffer's, in the scale the policy sees, turned into per-step values by
+    :meth:`aif_core.Objective.extrinsic_value`, the planner's conversion of an imagined reward.
+
+    :return: (N, S) float32 states and (N,) float32 returns on ``device``.
+    """
+    n = buffer.buffer_size if buffer.full else buffer.pos
+    order = (np.arange(n) + buffer.pos) % buffer.buffer_size if buffer.full else np.arange(n)
+    obs, rewards = buffer.observations[order], buffer.rewards[order]
+    if vec_normalize is not None:
+        obs, rewards = vec_normalize.normalize_obs(obs), vec_normalize.normalize_reward(rewards)
+    values = objective.extrinsic_value(th.as_tensor(np.asarray(rewards), device=device))
+    ends = th.as_tensor(buffer.dones[order] > 0, device=device)
+    returns = extrinsic_returns(values, ends, gamma)
+    states = th.as_tensor(np.asarray(obs), dtype=th.float32, device=device).flatten(0, 1)
+    return states, returns.flatten().float()
 
 
 def fit_models(
