@@ -198,6 +198,11 @@ class Objective:
         separates them and the gain sits at ln E everywhere; with a floor, disagreements are measured
         against a fixed resolution, so the gain is low where the members agree to within it (familiar
         inputs) and still rises to ln E where they do not. 0 (the thesis' estimator) adds nothing.
+    :param ig_dims: the state dimensions whose information gain is measured, or None for all (the thesis).
+        The members' predictions are diagonal Gaussians, so the gain of a subset is the same estimator on
+        those dimensions alone: the mutual information of the parameters with that part of the next state
+        (e.g. a robot's position, so that exploration pays for new places rather than new joint motions).
+        Only the information gain is restricted; the "variance" baseline still sums every dimension.
     """
 
     name: str = "feef"
@@ -207,8 +212,16 @@ class Objective:
     preferred_reward_std: float = 1.0
     ig_estimator: str = "kl"
     ig_variance_floor: float = 0.0
+    ig_dims: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
+        if self.ig_dims is not None:
+            dims = tuple(self.ig_dims)
+            if not dims or len(set(dims)) != len(dims) or any(not isinstance(d, int) or d < 0 for d in dims):
+                raise ValueError(
+                    f"ig_dims must be distinct state indices >= 0 (or None), got {self.ig_dims!r}"
+                )
+            self.ig_dims = dims
         if self.name not in OBJECTIVES:
             raise ValueError(f"unknown objective {self.name!r}; choose one of {OBJECTIVES}")
         if self.ig_estimator not in IG_ESTIMATORS:
@@ -225,6 +238,11 @@ class Objective:
         for name in ("info_weight", "extrinsic_weight"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} must be finite, got {getattr(self, name)}")
+
+    def check_state_dim(self, state_dim: int) -> None:
+        """``ValueError`` unless every index of ``ig_dims`` names one of ``state_dim`` dimensions."""
+        if self.ig_dims is not None and max(self.ig_dims) >= state_dim:
+            raise ValueError(f"ig_dims {self.ig_dims} index a state of {state_dim} dimensions")
 
     @property
     def uses_members(self) -> bool:
@@ -287,6 +305,8 @@ class Objective:
         ``"variance"``, the output variance."""
         if self.name == "variance":
             return _summed_variance(var)
+        if self.ig_dims is not None:
+            mean, var = mean[..., self.ig_dims], var[..., self.ig_dims]
         if self.ig_variance_floor > 0:  # no pass over the probe's variances for the thesis' floor of 0
             var = var + self.ig_variance_floor
         return information_gain_from_variance(mean, var, self.ig_estimator, generator)

@@ -166,6 +166,7 @@ class EFEPlanner(MPCPlannerBase):
         ensemble = world_model.ensemble
         super().__init__(env=env, action_key=action_key)
         self.world_model = world_model
+        objective.check_state_dim(ensemble.state_dim)
         self.objective = objective
         self.n_particles = resolve_particles(n_particles, propagation, ensemble.n_members)
         self.propagation = propagation

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -57,6 +58,8 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
     :param ig_variance_floor: variance, in the ensemble's normalised units, added to every member's
         prediction before the information gain is estimated, so that it measures disagreement against a
         fixed resolution (see :class:`aif_core.Objective`); 0: none (the thesis).
+    :param ig_dims: the observation dimensions whose information gain is measured (e.g. a robot's position,
+        so that the gain pays for new places, not new joint motions), or None: all (the thesis).
     :param ensemble_size: members of the transition ensemble (thesis: 5 samples of q(theta); original
         code 10-25 per task).
     :param horizon: planning horizon H (thesis: 30).
@@ -150,6 +153,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         preferred_reward_std: float = 1.0,
         ig_estimator: str = "kl",
         ig_variance_floor: float = 0.3,
+        ig_dims: Sequence[int] | None = None,
         ensemble_size: int = 5,
         horizon: int = 30,
         n_candidates: int = 700,
@@ -197,7 +201,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         check_replay_buffer_class(type(self).__name__, replay_buffer_class)
         self.objective_config = Objective(
             objective, info_weight, extrinsic_weight, preferred_reward, preferred_reward_std, ig_estimator,
-            ig_variance_floor,
+            ig_variance_floor, None if ig_dims is None else tuple(ig_dims),
         )  # fmt: skip
         check_arguments(
             self.objective_config,

@@ -162,6 +162,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
         self.objective = Objective() if objective is None else objective
         self.momentum = momentum
         state_dim, action_dim = observation_space.shape[0], get_action_dim(action_space)
+        self.objective.check_state_dim(state_dim)
         self._build_models(
             state_dim, action_dim, ensemble_size, self.net_arch, activation_fn, reward_net_arch,
             reward_fn, n_particles, propagation, reward_next_state, n_elites, self.optimizer_class,

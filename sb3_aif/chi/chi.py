@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -105,6 +106,7 @@ class CHI(PlannedActing, SAC):
     :param ig_estimator: "kl" (default), "bhattacharyya", "renyi" or "knn"; see :mod:`aif_core.objectives`.
     :param ig_variance_floor: variance added to the members' predictions before the information gain is
         estimated (:class:`aif_core.Objective`); 0: none.
+    :param ig_dims: the observation dimensions whose information gain is measured, or None: all.
     :param ensemble_size: members of the transition ensemble.
     :param horizon: planning horizon H.
     :param n_candidates: sequences K per iteration.
@@ -200,6 +202,7 @@ class CHI(PlannedActing, SAC):
         preferred_reward_std: float = 1.0,
         ig_estimator: str = "kl",
         ig_variance_floor: float = 0.3,
+        ig_dims: Sequence[int] | None = None,
         ensemble_size: int = 5,
         horizon: int = 30,
         n_candidates: int = 700,
@@ -236,7 +239,7 @@ class CHI(PlannedActing, SAC):
         check_replay_buffer_class(type(self).__name__, replay_buffer_class)
         self.objective_config = Objective(
             objective, info_weight, extrinsic_weight, preferred_reward, preferred_reward_std, ig_estimator,
-            ig_variance_floor,
+            ig_variance_floor, None if ig_dims is None else tuple(ig_dims),
         )  # fmt: skip
         if not self.objective_config.plans:
             raise ValueError("CHI plans every action: the 'random' objective is not available")

@@ -213,6 +213,7 @@ class CHIPolicy(ModelScoring, SACPolicy):
         self.objective = Objective("reward") if objective is None else objective
         if not self.objective.plans:
             raise ValueError("CHI plans every action: the 'random' objective is not available")
+        self.objective.check_state_dim(observation_space.shape[0])
         self.std_tol = std_tol
         if terminal_value and self.objective.name != "reward":
             raise ValueError(

@@ -242,3 +242,30 @@ def test_extrinsic_terms_finite_for_extreme_rewards(reward, preferred, std):
     r = th.tensor([reward])
     assert th.isfinite(feef_extrinsic_kl(r, preferred, std)).all()
     assert th.isfinite(efe_log_preference(r, preferred, std)).all()
+
+
+def test_information_gain_of_a_subset_of_dimensions_by_hand():
+    # Two unit-variance members that disagree by d in dimension 0 and by 5 in dimension 2. The pairwise-KL
+    # estimator of two members is ln 2 - ln(1 + exp(-KL)), KL = d^2 / 2 summed over the measured dimensions.
+    d = 0.8
+    mean = th.zeros(2, 1, 3)
+    mean[1, 0, 0], mean[1, 0, 2] = d, 5.0
+    logvar = th.zeros(2, 1, 3)
+
+    def by_hand(kl: float) -> float:
+        return math.log(2) - math.log(1 + math.exp(-kl))
+
+    only_0 = Objective("feef", ig_dims=(0,)).epistemic_value(mean, logvar)
+    assert only_0.item() == pytest.approx(by_hand(d**2 / 2), rel=1e-5)
+    assert Objective("feef", ig_dims=[1]).epistemic_value(mean, logvar).item() == pytest.approx(0.0, abs=1e-6)
+    both = Objective("feef", ig_dims=(2, 0)).epistemic_value(mean, logvar)
+    assert both.item() == pytest.approx(by_hand(d**2 / 2 + 12.5), rel=1e-5)
+    assert both.item() == pytest.approx(Objective("feef").epistemic_value(mean, logvar).item())
+    # The "variance" baseline keeps every dimension.
+    assert Objective("variance", ig_dims=(0,)).epistemic_value(mean, logvar).item() == pytest.approx(3.0)
+
+
+@pytest.mark.parametrize("dims", [(), (0, 0), (-1,), (1.5,)])
+def test_bad_ig_dims_raise(dims):
+    with pytest.raises(ValueError, match="ig_dims"):
+        Objective("feef", ig_dims=dims)

@@ -133,6 +133,8 @@ def test_chi_plans_finitely_with_extreme_rewards():
         (dict(n_epochs=-1), "n_epochs must be an integer >= 0, got -1"),
         (dict(buffer_size=0), "buffer_size must be an integer >= 1, got 0"),
         (dict(holdout_ratio=1.0), r"holdout_ratio must be a number in \[0, 1\), got 1.0"),
+        (dict(ig_dims=(0, 3)), r"ig_dims \(0, 3\) index a state of 3 dimensions"),
+        (dict(ig_dims=(1, 1)), "ig_dims must be distinct state indices"),
     ],
 )
 def test_bad_arguments_raise_at_construction_naming_the_argument(cls, kwargs, match):
