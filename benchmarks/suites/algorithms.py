@@ -39,12 +39,20 @@ class AlgorithmSpec:
 
 
 def build_aif(
-    env: gym.Env, task: TaskSpec, kwargs: dict[str, Any], seed: int, device: str, objective: str = "feef"
+    env: gym.Env,
+    task: TaskSpec,
+    kwargs: dict[str, Any],
+    seed: int,
+    device: str,
+    objective: str = "feef",
+    fixed: dict[str, Any] | None = None,
 ) -> BaseAlgorithm:
     """AIF with ``objective``; FEEF and EFE prefer the task's maximum reward per decision (None for dense
-    tasks)."""
+    tasks). ``fixed``: arguments that define a variant, over the profile's (set by the variant, not by a
+    profile, so that no profile builds the variant without them)."""
     from sb3_aif import AIF
 
+    kwargs = {**kwargs, **(fixed or {})}
     if objective in ("feef", "efe"):
         preferred = task.max_reward
         if preferred is not None and task.reward_per_raw_step:
@@ -60,15 +68,26 @@ def build_sac(env: gym.Env, task: TaskSpec, kwargs: dict[str, Any], seed: int, d
     return SAC("MlpPolicy", env, seed=seed, device=device, **kwargs)
 
 
-def build_chi(env: gym.Env, task: TaskSpec, kwargs: dict[str, Any], seed: int, device: str) -> BaseAlgorithm:
-    """sb3_aif.CHI (SAC prior + mirror-descent planner on the learned model, thesis §6.2)."""
+def build_chi(
+    env: gym.Env,
+    task: TaskSpec,
+    kwargs: dict[str, Any],
+    seed: int,
+    device: str,
+    fixed: dict[str, Any] | None = None,
+) -> BaseAlgorithm:
+    """sb3_aif.CHI (SAC prior + mirror-descent planner on the learned model, thesis §6.2); ``fixed`` as for
+    :func:`build_aif`."""
     from sb3_aif import CHI
 
-    return CHI("MlpPolicy", env, seed=seed, device=device, **kwargs)
+    return CHI("MlpPolicy", env, seed=seed, device=device, **{**kwargs, **(fixed or {})})
 
 
-def _variant(name: str, family: str, description: str, objective: str) -> AlgorithmSpec:
-    return AlgorithmSpec(name, family, description, functools.partial(build_aif, objective=objective))
+def _variant(name: str, family: str, description: str, objective: str, **fixed: Any) -> AlgorithmSpec:
+    """An AIF agent scoring ``objective``, with the AIF arguments ``fixed`` that define the variant."""
+    return AlgorithmSpec(
+        name, family, description, functools.partial(build_aif, objective=objective, fixed=fixed)
+    )
 
 
 ALGORITHMS: dict[str, AlgorithmSpec] = {
@@ -80,6 +99,13 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
             "aif-variance", "aif", "AIF: reward + transition-model output variance (ch. 3.5)", "variance"
         ),
         _variant("aif-info", "aif", "AIF scoring the information gain alone (reward-free, Ant Maze)", "info"),
+        _variant(
+            "aif-info-place",
+            "aif",
+            "AIF: the information gain of the torso's (x, y) alone (ig_dims=(0, 1); reward-free, Ant Maze)",
+            "info",
+            ig_dims=(0, 1),
+        ),
         _variant("random", "random", "uniformly random actions (AIF objective 'random', ch. 3.5)", "random"),
         _variant(
             "cem-mpc",
@@ -100,6 +126,13 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
             "chi_es",
             "CHI with adaptive compute: KL early stopping of the iterations (§6.2.6)",
             build_chi,
+        ),
+        AlgorithmSpec(
+            "chi-no-prior",
+            "chi",
+            "CHI's mirror descent from the shifted previous plan, no amortised prior (proposal='previous', "
+            "§6.2.5's MPC)",
+            functools.partial(build_chi, fixed=dict(proposal="previous")),
         ),
     )
 }

@@ -75,14 +75,14 @@ SUITES: dict[str, Suite] = {
             "thesis ch. 3.5: AIF's objectives vs SAC on Mountain Car, Cup Catch, Half-Cheetah, Ant Maze "
             "(claims 1-5, 5 seeds; hyperparameters were chosen on seeds 100 and up)",
             tasks=("mountain_car", "cup_catch", "half_cheetah_run", "half_cheetah_flip", "ant_maze"),
-            algorithms=(*_CH3_MODEL_FREE, "sac-zoo", "aif-info", "random"),
+            algorithms=(*_CH3_MODEL_FREE, "sac-zoo", "aif-info", "aif-info-place", "random"),
             seeds=(0, 1, 2, 3, 4),
             task_algorithms={
                 "mountain_car": (*_CH3_MODEL_FREE, "sac-zoo"),
                 "cup_catch": (*_CH3_MODEL_FREE, "random"),
                 "half_cheetah_run": ("aif", "sac"),
                 "half_cheetah_flip": ("aif", "sac"),
-                "ant_maze": ("aif-info", "random"),
+                "ant_maze": ("aif-info", "aif-info-place", "random"),
             },
         ),
         Suite(
@@ -90,11 +90,11 @@ SUITES: dict[str, Suite] = {
             "thesis ch. 6.2.5: CHI on the point mass with a goal change; CHI vs SAC, CEM-MPC, AIF on "
             "Half-Cheetah run (claims 6-7, 5 seeds)",
             tasks=("point_mass", "half_cheetah_run"),
-            algorithms=("chi", "chi-es", "sac", "cem-mpc", "aif"),
+            algorithms=("chi", "chi-es", "chi-no-prior", "sac", "cem-mpc", "aif"),
             seeds=(0, 1, 2, 3, 4),
             task_algorithms={
                 "point_mass": ("chi", "chi-es"),
-                "half_cheetah_run": ("chi", "sac", "cem-mpc", "aif"),
+                "half_cheetah_run": ("chi", "chi-no-prior", "sac", "cem-mpc", "aif"),
             },
         ),
         Suite(

@@ -22,7 +22,6 @@ from aif_core import (
     Objective,
     RewardFn,
     SequencePlanner,
-    shift_plan,
 )
 from aif_core.rollout import SequenceScores
 from aif_core.validation import check_finite_observation, warn_non_finite_scores
@@ -175,7 +174,6 @@ class AIFPolicy(ModelScoring, BasePolicy):
         self.value_model = StateValueModel(state_dim, self.reward_net_arch) if terminal_value else None
         #: Whether ``value_model`` has been fitted: an unfitted one adds nothing (and saves with the weights).
         self.register_buffer("value_fitted", th.tensor(False))
-        self._warm_start: th.Tensor | None = None
         #: Statistics of the last plan (time, best candidate's extrinsic and epistemic values), for logging.
         self.last_plan: dict[str, float] = {}
 
@@ -194,13 +192,6 @@ class AIFPolicy(ModelScoring, BasePolicy):
         )
         return data
 
-    def reset_plans(self, mask: th.Tensor | None = None) -> None:
-        """Forget the warm start of the environments in ``mask`` (all when None), e.g. at episode ends."""
-        if self._warm_start is None or mask is None:
-            self._warm_start = None
-        else:
-            self._warm_start[mask.to(self._warm_start.device)] = 0.0
-
     @th.no_grad()
     def plan(self, states: th.Tensor, deterministic: bool = False) -> th.Tensor:
         """First action, in [-1, 1]^A, of the plan for each of the (B, S) states."""
@@ -209,9 +200,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
             return th.rand(n_batch, self.planner.action_dim, device=states.device) * 2 - 1
         start = time.perf_counter()
         generator = self.planning_generator(deterministic, states.device)
-        init_mean, _ = self.planner.initial(n_batch, states.device)
-        if not deterministic and self._warm_start is not None and self._warm_start.shape[0] == n_batch:
-            init_mean = self._warm_start
+        init_mean, _ = self.warm_started(self.planner, n_batch, states.device, deterministic)
         last: list[SequenceScores] = []
 
         value = self.value_model if self.value_model is not None and bool(self.value_fitted) else None
@@ -222,8 +211,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
 
         result = self.planner.plan(score, init_mean, generator=generator)
         warn_non_finite_scores(result.best_score)
-        if not deterministic:
-            self._warm_start = shift_plan(result.mean)
+        self.keep_plan(result.mean, deterministic)
         best = last[0].score.argmax(1, keepdim=True)
         self.last_plan = {
             "time_ms": 1e3 * (time.perf_counter() - start),

@@ -127,6 +127,10 @@ class CHI(PlannedActing, SAC):
         whatever the reward's scale, while beta stays the return difference below which candidates count
         as equal (:class:`aif_core.SequencePlanner`); 0: the thesis' plain beta.
     :param keep_elites: share of the candidates replaced at each iteration by the last iteration's best.
+    :param proposal: the planner's initial q: "amortised" (CHI: SAC's actor rolled through the model,
+        eq. 6.25) or "previous" (no prior: the last plan shifted by a step with the planner's initial
+        spread of 1, N(0, 1) at each episode's start; the thesis' MPC baseline of §6.2.5, which is CHI's
+        iterative component alone; SAC still learns but never proposes).
     :param propagation: "mixture", "ts" or "mean" particles (:mod:`aif_core.rollout`); with "ts"/"mean",
         ``n_particles`` must be a multiple of ``ensemble_size``.
     :param terminal_value: add SAC's value of the imagined final state, min_i Q_i(s_H, actor mean), after
@@ -215,6 +219,7 @@ class CHI(PlannedActing, SAC):
         std_tol: float | None = None,
         relative_beta: float = 1.0,
         keep_elites: float = 0.0,
+        proposal: str = "amortised",
         propagation: str = "mean",
         terminal_value: bool = False,
         n_epochs: int = 100,
@@ -363,6 +368,9 @@ class CHI(PlannedActing, SAC):
         self.policy.n_model_fits += 1
         self._model_fit_timestep, self._model_fit_episode = self.num_timesteps, self._episode_num
         self.logger.record("train/n_model_fits", self.n_model_fits)
+
+    def _on_dones(self, dones: np.ndarray) -> None:
+        self.policy.reset_plans(th.as_tensor(dones, dtype=th.bool))
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         """SAC's gradient updates (unchanged), then a model fit when ``model_train_freq`` has elapsed."""

@@ -31,6 +31,9 @@ from sb3_aif.common.planning import ModelScoring, hidden_sizes
 #: from its objective arguments); :class:`CHIPolicy` keeps what it was given in
 #: :attr:`~CHIPolicy.planner_arguments` and saves it with its constructor parameters. Both docstrings
 #: document every one (a test checks).
+#: The planner's initial q: the amortised prior (CHI) or the shifted previous plan (no prior).
+PROPOSALS = ("amortised", "previous")
+
 PLANNER_ARGUMENTS = (
     "ensemble_size",
     "horizon",
@@ -44,6 +47,7 @@ PLANNER_ARGUMENTS = (
     "std_tol",
     "relative_beta",
     "keep_elites",
+    "proposal",
     "propagation",
     "terminal_value",
     "gamma",
@@ -120,6 +124,10 @@ class CHIPolicy(ModelScoring, SACPolicy):
     :param std_tol: skip planning where the amortised spread is below this (see above), or None.
     :param relative_beta: c >= 0: temperature max(beta, c x the spread of the candidates' scores).
     :param keep_elites: share of the candidates replaced by the last iteration's best.
+    :param proposal: the planner's initial q: ``"amortised"`` (CHI, Algorithm 3: the actor rolled through
+        the model) or ``"previous"`` (no prior: the last plan shifted by a step, with the planner's broad
+        initial spread, and N(0, 1) at an episode's start; the thesis' MPC baseline, §6.2.5, whose
+        optimiser is CHI's iterative component). Deterministic plans start from N(0, 1).
     :param propagation: particle propagation, "mixture", "ts" or "mean" (:mod:`aif_core.rollout`).
     :param terminal_value: add ``gamma ** H`` times SAC's value min_i Q_i(s_H, actor mean) of the imagined
         final state and discount the imagined rewards by ``gamma`` (objective "reward" only).
@@ -170,6 +178,7 @@ class CHIPolicy(ModelScoring, SACPolicy):
         std_tol: float | None = None,
         relative_beta: float = 1.0,
         keep_elites: float = 0.0,
+        proposal: str = "amortised",
         propagation: str = "mean",
         terminal_value: bool = False,
         gamma: float = 0.99,
@@ -215,6 +224,9 @@ class CHIPolicy(ModelScoring, SACPolicy):
             raise ValueError("CHI plans every action: the 'random' objective is not available")
         self.objective.check_state_dim(observation_space.shape[0])
         self.std_tol = std_tol
+        if proposal not in PROPOSALS:
+            raise ValueError(f"unknown proposal {proposal!r}; choose one of {PROPOSALS}")
+        self.proposal = proposal
         if terminal_value and self.objective.name != "reward":
             raise ValueError(
                 "terminal_value adds SAC's value, a return, to the imagined return: it needs "
@@ -360,8 +372,15 @@ class CHIPolicy(ModelScoring, SACPolicy):
         """First mean action, in [-1, 1]^A, of the CHI plan for each of the (B, S) states (Algorithm 3)."""
         start = time.perf_counter()
         generator = self.planning_generator(deterministic, states.device)
-        prior_mean, prior_std = self.amortised_prior(states)
+        if self.proposal == "amortised":
+            prior_mean, prior_std = self.amortised_prior(states)
+        else:
+            prior_mean, prior_std = self.warm_started(
+                self.planner, states.shape[0], states.device, deterministic
+            )
         result = self.iterate(states, prior_mean, prior_std, generator)
+        if self.proposal == "previous":
+            self.keep_plan(result.mean, deterministic)
         warn_non_finite_scores(result.best_score[self.planned_mask(prior_std)])
         self.last_plan = {
             "iterations": float(result.n_iterations),

@@ -13,8 +13,10 @@ from aif_core import (
     Objective,
     RewardFn,
     RewardModel,
+    SequencePlanner,
     check_matmul_dtype,
     score_sequences,
+    shift_plan,
 )
 from aif_core.rollout import SequenceScores, ValueFn, resolve_particles
 
@@ -128,6 +130,32 @@ class ModelScoring:
             self.ensemble, self.reward, self.objective, states, actions, self.n_particles, generator,
             self.propagation, discount, terminal_value, self.compiled_rollout, self.matmul_dtype,
         )  # fmt: skip
+
+    #: The last plan's mean shifted by a step, per env, the next plan's initial mean (None: none yet).
+    _warm_start: th.Tensor | None = None
+
+    def warm_started(
+        self, planner: SequencePlanner, n_batch: int, device: th.device, deterministic: bool
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """The planner's prior-free initial q (:meth:`aif_core.SequencePlanner.initial`) with its mean
+        replaced by the warm start: the previous plan shifted by a step (zeros after an episode's end).
+        Deterministic plans start from zeros, so that they depend on the observation alone."""
+        mean, std = planner.initial(n_batch, device)
+        if not deterministic and self._warm_start is not None and self._warm_start.shape[0] == n_batch:
+            mean = self._warm_start
+        return mean, std
+
+    def keep_plan(self, plan_mean: th.Tensor, deterministic: bool) -> None:
+        """Keep a learning-time plan's (B, H, A) mean, shifted by a step, as the next warm start."""
+        if not deterministic:
+            self._warm_start = shift_plan(plan_mean)
+
+    def reset_plans(self, mask: th.Tensor | None = None) -> None:
+        """Forget the warm start of the environments in ``mask`` (all when None), e.g. at episode ends."""
+        if self._warm_start is None or mask is None:
+            self._warm_start = None
+        else:
+            self._warm_start[mask.to(self._warm_start.device)] = 0.0
 
     @staticmethod
     def planning_generator(deterministic: bool, device: th.device) -> th.Generator | None:

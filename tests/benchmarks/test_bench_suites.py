@@ -46,6 +46,7 @@ def test_every_algorithm_a_task_runs_can_be_selected_by_name() -> None:
     assert jobs == {("point_mass", "chi-es")}
     assert {j.algorithm for j in SUITES["ch6"].jobs("cpu", tasks=["half_cheetah_run"])} == {
         "chi",
+        "chi-no-prior",
         "sac",
         "cem-mpc",
         "aif",

@@ -292,3 +292,35 @@ def test_terminal_value_needs_the_reward_objective():
 
     with pytest.raises(ValueError, match="objective='reward'"):
         linear_policy(terminal_value=True, objective=Objective("feef"))
+
+
+def test_no_prior_plans_from_the_shifted_previous_plan_and_never_asks_the_actor():
+    a_star = th.tensor([0.5, -0.3])
+
+    def reward_fn(s, a, s_next):
+        return -(a - a_star).square().sum(-1)
+
+    states = th.zeros(2, 2)
+    policy = linear_policy(target=(-0.5, 0.3), log_std=-4.0, reward_fn=reward_fn, proposal="previous")
+    with th.no_grad():
+        policy.actor.mu.bias.fill_(math.nan)  # an actor that would poison any plan it proposed
+    first = policy.plan(states)
+    assert th.isfinite(first).all()
+    # The confident, wrong actor is ignored: the plan goes where the reward is.
+    assert th.linalg.norm(first - a_star, dim=-1).max() < 0.2
+    kept = policy._warm_start.clone()
+    assert kept.shape == (2, policy.planner.horizon, 2) and (kept[:, -1] == 0).all()
+    # The next learning-time plan starts from that shifted plan, with the planner's broad initial spread.
+    mean, std = policy.warm_started(policy.planner, 2, states.device, deterministic=False)
+    th.testing.assert_close(mean, kept)
+    th.testing.assert_close(std, th.ones_like(std))
+    # An episode's end forgets its env's warm start only; a deterministic plan never reads one.
+    policy.reset_plans(th.tensor([True, False]))
+    assert (policy._warm_start[0] == 0).all() and (policy._warm_start[1] == kept[1]).all()
+    mean, _ = policy.warm_started(policy.planner, 2, states.device, deterministic=True)
+    assert (mean == 0).all()
+
+
+def test_unknown_proposal_raises():
+    with pytest.raises(ValueError, match="unknown proposal 'actor'"):
+        linear_policy(proposal="actor")
