@@ -184,6 +184,8 @@ class SequencePlanner:
         init_mean: th.Tensor,
         init_std: th.Tensor | None = None,
         generator: th.Generator | None = None,
+        alternative: tuple[th.Tensor, th.Tensor] | None = None,
+        alternative_share: float = 0.5,
     ) -> PlanResult:
         """Refit q(pi) for B start states.
 
@@ -191,8 +193,16 @@ class SequencePlanner:
         :param init_mean: (B, H, A) initial mean: a shifted warm start, a policy prior or zeros.
         :param init_std: (B, H, A) initial spread; defaults to ``init_std`` everywhere.
         :param generator: optional random generator for the candidate draws.
-        :return: :class:`PlanResult`.
+        :param alternative: a second initial Gaussian, (B, H, A) mean and spread, or None. The first
+            iteration then draws ``alternative_share`` of its candidates from it and the rest from the
+            initial q, and the refit weighs them all by their scores alone: a proposal whose candidates
+            score badly gets little weight, whichever of the two it is. Their densities enter the
+            mirror-descent weights (``kappa``) as if drawn from the initial q, as kept elites do.
+        :param alternative_share: that share, in (0, 1].
+        :return: :class:`PlanResult`; its KL is measured from the initial q (``init_mean``, ``init_std``).
         """
+        if alternative is not None and not 0.0 < alternative_share <= 1.0:
+            raise ValueError(f"alternative_share must be in (0, 1], got {alternative_share}")
         mean = init_mean.clamp(-1.0, 1.0)
         std = th.full_like(mean, self.init_std) if init_std is None else init_std.clamp_min(1e-6)
         mean0, std0 = mean, std
@@ -205,6 +215,13 @@ class SequencePlanner:
             shape = (n_batch, self.n_candidates, self.horizon, self.action_dim)
             noise = th.randn(shape, device=mean.device, dtype=mean.dtype, generator=generator)
             samples = (mean[:, None] + std[:, None] * noise).clamp_(-1.0, 1.0)
+            if iterations == 1 and alternative is not None:
+                n_alt = max(1, round(alternative_share * self.n_candidates))
+                alt_mean, alt_std = alternative[0].clamp(-1.0, 1.0), alternative[1].clamp_min(1e-6)
+                alt_shape = (n_batch, n_alt, self.horizon, self.action_dim)
+                alt_noise = th.randn(alt_shape, device=mean.device, dtype=mean.dtype, generator=generator)
+                samples[:, :n_alt] = (alt_mean[:, None] + alt_std[:, None] * alt_noise).clamp_(-1.0, 1.0)
+                noise[:, :n_alt] = (samples[:, :n_alt] - mean[:, None]) / std[:, None]
             if kept is not None:
                 # The last draws make room for the previous iteration's best, as if drawn from this q.
                 samples[:, -self.n_kept :] = kept

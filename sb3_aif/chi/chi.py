@@ -130,7 +130,12 @@ class CHI(PlannedActing, SAC):
     :param proposal: the planner's initial q: "amortised" (CHI: SAC's actor rolled through the model,
         eq. 6.25) or "previous" (no prior: the last plan shifted by a step with the planner's initial
         spread of 1, N(0, 1) at each episode's start; the thesis' MPC baseline of §6.2.5, which is CHI's
-        iterative component alone; SAC still learns but never proposes).
+        iterative component alone; SAC still learns but never proposes) or "mixture" (the first iteration
+        draws ``proposal_share`` of its candidates from the shifted previous plan, the rest from the
+        amortised prior: the scores decide which proposal the plan follows, TD-MPC2's practice of mixing
+        policy and warm-started samples).
+    :param proposal_share: with "mixture", the share of the first iteration's candidates drawn from the
+        shifted previous plan, in (0, 1].
     :param propagation: "mixture", "ts" or "mean" particles (:mod:`aif_core.rollout`); with "ts"/"mean",
         ``n_particles`` must be a multiple of ``ensemble_size``.
     :param terminal_value: add SAC's value of the imagined final state, min_i Q_i(s_H, actor mean), after
@@ -220,6 +225,7 @@ class CHI(PlannedActing, SAC):
         relative_beta: float = 1.0,
         keep_elites: float = 0.0,
         proposal: str = "amortised",
+        proposal_share: float = 0.5,
         propagation: str = "mean",
         terminal_value: bool = False,
         n_epochs: int = 100,

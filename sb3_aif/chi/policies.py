@@ -31,8 +31,8 @@ from sb3_aif.common.planning import ModelScoring, hidden_sizes
 #: from its objective arguments); :class:`CHIPolicy` keeps what it was given in
 #: :attr:`~CHIPolicy.planner_arguments` and saves it with its constructor parameters. Both docstrings
 #: document every one (a test checks).
-#: The planner's initial q: the amortised prior (CHI) or the shifted previous plan (no prior).
-PROPOSALS = ("amortised", "previous")
+#: The planner's initial q: the amortised prior (CHI), the shifted previous plan (no prior), or both.
+PROPOSALS = ("amortised", "previous", "mixture")
 
 PLANNER_ARGUMENTS = (
     "ensemble_size",
@@ -48,6 +48,7 @@ PLANNER_ARGUMENTS = (
     "relative_beta",
     "keep_elites",
     "proposal",
+    "proposal_share",
     "propagation",
     "terminal_value",
     "gamma",
@@ -127,7 +128,12 @@ class CHIPolicy(ModelScoring, SACPolicy):
     :param proposal: the planner's initial q: ``"amortised"`` (CHI, Algorithm 3: the actor rolled through
         the model) or ``"previous"`` (no prior: the last plan shifted by a step, with the planner's broad
         initial spread, and N(0, 1) at an episode's start; the thesis' MPC baseline, §6.2.5, whose
-        optimiser is CHI's iterative component). Deterministic plans start from N(0, 1).
+        optimiser is CHI's iterative component) or ``"mixture"`` (the first iteration draws
+        ``proposal_share`` of its candidates from the shifted previous plan and the rest from the
+        amortised prior, so that the scores, not the prior, decide which proposal the plan follows).
+        Deterministic plans start from N(0, 1) where they use the previous plan.
+    :param proposal_share: with ``"mixture"``, the share of the first iteration's candidates drawn from
+        the shifted previous plan.
     :param propagation: particle propagation, "mixture", "ts" or "mean" (:mod:`aif_core.rollout`).
     :param terminal_value: add ``gamma ** H`` times SAC's value min_i Q_i(s_H, actor mean) of the imagined
         final state and discount the imagined rewards by ``gamma`` (objective "reward" only).
@@ -179,6 +185,7 @@ class CHIPolicy(ModelScoring, SACPolicy):
         relative_beta: float = 1.0,
         keep_elites: float = 0.0,
         proposal: str = "amortised",
+        proposal_share: float = 0.5,
         propagation: str = "mean",
         terminal_value: bool = False,
         gamma: float = 0.99,
@@ -226,7 +233,10 @@ class CHIPolicy(ModelScoring, SACPolicy):
         self.std_tol = std_tol
         if proposal not in PROPOSALS:
             raise ValueError(f"unknown proposal {proposal!r}; choose one of {PROPOSALS}")
+        if not 0.0 < proposal_share <= 1.0:
+            raise ValueError(f"proposal_share must be in (0, 1], got {proposal_share}")
         self.proposal = proposal
+        self.proposal_share = proposal_share
         if terminal_value and self.objective.name != "reward":
             raise ValueError(
                 "terminal_value adds SAC's value, a return, to the imagined return: it needs "
@@ -332,6 +342,7 @@ class CHIPolicy(ModelScoring, SACPolicy):
         init_mean: th.Tensor,
         init_std: th.Tensor,
         generator: th.Generator | None = None,
+        alternative: tuple[th.Tensor, th.Tensor] | None = None,
     ) -> PlanResult:
         """Iterative inference from a given initial q (eq. 6.22), skipping states below ``std_tol``.
 
@@ -339,6 +350,8 @@ class CHIPolicy(ModelScoring, SACPolicy):
         :param init_mean: (B, H, A) initial mean, e.g. from :meth:`amortised_prior`.
         :param init_std: (B, H, A) initial spread.
         :param generator: random generator of the candidate draws (default: torch's global one).
+        :param alternative: a second initial (B, H, A) mean and spread from which ``proposal_share`` of the
+            first iteration's candidates are drawn (:meth:`aif_core.SequencePlanner.plan`), or None.
         :return: the final q for every state; ``n_iterations`` is 0 when every state was skipped, and
             skipped states keep their initial q, a KL of 0 and a best score of NaN.
         """
@@ -358,7 +371,11 @@ class CHIPolicy(ModelScoring, SACPolicy):
         def score(actions: th.Tensor) -> th.Tensor:
             return self.score_sequences(sub_states, actions, generator, discount, value).score
 
-        result = self.planner.plan(score, init_mean[index], init_std[index], generator)
+        if alternative is not None:
+            alternative = (alternative[0][index], alternative[1][index])
+        result = self.planner.plan(
+            score, init_mean[index], init_std[index], generator, alternative, self.proposal_share
+        )
         mean[index], std[index], kl[index], best[index] = (
             result.mean,
             result.std,
@@ -372,14 +389,15 @@ class CHIPolicy(ModelScoring, SACPolicy):
         """First mean action, in [-1, 1]^A, of the CHI plan for each of the (B, S) states (Algorithm 3)."""
         start = time.perf_counter()
         generator = self.planning_generator(deterministic, states.device)
-        if self.proposal == "amortised":
-            prior_mean, prior_std = self.amortised_prior(states)
-        else:
-            prior_mean, prior_std = self.warm_started(
-                self.planner, states.shape[0], states.device, deterministic
-            )
-        result = self.iterate(states, prior_mean, prior_std, generator)
+        previous = None
+        if self.proposal != "amortised":
+            previous = self.warm_started(self.planner, states.shape[0], states.device, deterministic)
         if self.proposal == "previous":
+            (prior_mean, prior_std), previous = previous, None
+        else:
+            prior_mean, prior_std = self.amortised_prior(states)
+        result = self.iterate(states, prior_mean, prior_std, generator, previous)
+        if self.proposal != "amortised":
             self.keep_plan(result.mean, deterministic)
         warn_non_finite_scores(result.best_score[self.planned_mask(prior_std)])
         self.last_plan = {

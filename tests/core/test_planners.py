@@ -211,3 +211,42 @@ def test_kept_elites_are_scored_again_so_the_best_score_never_drops(update):
     assert (best[1:] >= best[:-1] - 1e-6).all()
     with pytest.raises(ValueError, match="keep_elites"):
         SequencePlanner(1, 4, 50, 6, top_k=10, keep_elites=1.0)
+
+
+@pytest.mark.parametrize("update", ["mirror", "cem"])
+def test_a_second_proposal_rescues_a_confident_wrong_one(update):
+    # The optimum is a* everywhere; the initial q sits confidently at -a*. Alone it cannot leave; with half
+    # of the first draws from a broad N(0, 1) the scores pick the good half.
+    a_star = th.tensor([0.6, -0.4])
+
+    def score(actions):
+        return -(actions - a_star).square().sum((-2, -1))
+
+    planner = SequencePlanner(2, horizon=3, n_candidates=200, n_iterations=3, update=update, top_k=20)
+    wrong = -a_star.expand(1, 3, 2).clone()
+    confident = th.full_like(wrong, 0.01)
+    broad = (th.zeros_like(wrong), th.ones_like(wrong))
+    gen = th.Generator().manual_seed(0)
+    alone = planner.plan(score, wrong, confident, generator=gen)
+    mixed = planner.plan(score, wrong, confident, generator=gen, alternative=broad)
+    assert (alone.mean - a_star).norm() > 1.5  # stuck near -a*
+    assert (mixed.mean - a_star).norm() < 0.3
+    # The KL is still measured from the initial q, which the plan has left.
+    assert mixed.kl_init_final.item() > 10 * alone.kl_init_final.item()
+
+
+def test_the_alternative_draws_only_replace_the_first_iterations_share():
+    planner = SequencePlanner(1, horizon=2, n_candidates=10, n_iterations=2, update="cem", top_k=10)
+    seen = []
+
+    def score(actions):
+        seen.append(actions.clone())
+        return th.zeros(actions.shape[:2])
+
+    mean, std = th.zeros(1, 2, 1), th.full((1, 2, 1), 1e-3)
+    alternative = (th.full((1, 2, 1), 0.9), th.full((1, 2, 1), 1e-3))
+    planner.plan(score, mean, std, th.Generator().manual_seed(1), alternative, alternative_share=0.3)
+    first = seen[0][0, :, 0, 0]
+    assert (first[:3] - 0.9).abs().max() < 0.01 and first[3:].abs().max() < 0.01
+    with pytest.raises(ValueError, match="alternative_share"):
+        planner.plan(score, mean, std, alternative=alternative, alternative_share=0.0)

@@ -324,3 +324,21 @@ def test_no_prior_plans_from_the_shifted_previous_plan_and_never_asks_the_actor(
 def test_unknown_proposal_raises():
     with pytest.raises(ValueError, match="unknown proposal 'actor'"):
         linear_policy(proposal="actor")
+
+
+def test_mixture_proposal_follows_the_scores_when_the_prior_is_confidently_wrong():
+    a_star = th.tensor([0.5, -0.3])
+
+    def reward_fn(s, a, s_next):
+        return -(a - a_star).square().sum(-1)
+
+    states = th.zeros(1, 2)
+    errors = {}
+    for proposal in ("amortised", "previous", "mixture"):
+        th.manual_seed(0)
+        policy = linear_policy(target=(-0.5, 0.3), log_std=-4.0, reward_fn=reward_fn, proposal=proposal)
+        errors[proposal] = th.linalg.norm(policy.plan(states) - a_star).item()
+    assert errors["amortised"] > 1.0  # the confident prior holds the plan far from a*
+    assert errors["mixture"] < 0.15 and errors["previous"] < 0.15
+    with pytest.raises(ValueError, match="proposal_share"):
+        linear_policy(proposal="mixture", proposal_share=1.5)
