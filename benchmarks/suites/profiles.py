@@ -202,6 +202,7 @@ CPU = Profile(
         "half_cheetah_flip": TaskSettings(episode_steps=100, action_repeat=2, n_episodes=100),
         # The goal moves at half the episodes (thesis Fig. 6.9: at episode 250 of a longer run).
         "point_mass": TaskSettings(100, 1, n_episodes=100, env_kwargs=dict(goal_change_episode=50)),
+        "point_mass_goal": TaskSettings(100, 1, n_episodes=100, env_kwargs=dict(goal_change_episode=50)),
         # The original code's 1000 raw steps, action repeat 4 (250 decisions); 20 episodes cover claim 3's
         # "asymptote in about 20 episodes".
         "cup_catch": TaskSettings(episode_steps=1000, action_repeat=4, n_episodes=20),
@@ -265,6 +266,7 @@ THESIS = Profile(
         # Not in the table: the env's default length; 300 episodes span the reward change at 250 (Fig. 6.9).
         # Fig. 6.9 moves the goal at episode 250; here it moves at half the episodes, so 500 episodes.
         "point_mass": TaskSettings(100, 1, n_episodes=500, env_kwargs=dict(goal_change_episode=250)),
+        "point_mass_goal": TaskSettings(100, 1, n_episodes=500, env_kwargs=dict(goal_change_episode=250)),
         # Original code: 1000 raw steps, action repeat 4; Fig. 3.2B spans 50 episodes.
         "cup_catch": TaskSettings(episode_steps=1000, action_repeat=4, n_episodes=50),
         # AntMaze_UMaze-v5's default 700 raw steps, action repeat 4; Fig. 3.3C: 35 episodes.
@@ -339,6 +341,7 @@ TEST = Profile(
     tasks={
         "mountain_car": TaskSettings(episode_steps=30, action_repeat=3, n_episodes=30),
         "point_mass": TaskSettings(10, 1, n_episodes=4, env_kwargs=dict(goal_change_episode=2)),
+        "point_mass_goal": TaskSettings(10, 1, n_episodes=4, env_kwargs=dict(goal_change_episode=2)),
         "half_cheetah_run": TaskSettings(episode_steps=20, action_repeat=2, n_episodes=3),
         "half_cheetah_flip": TaskSettings(episode_steps=20, action_repeat=2, n_episodes=3),
         "cup_catch": TaskSettings(episode_steps=40, action_repeat=4, n_episodes=3),

@@ -89,11 +89,12 @@ SUITES: dict[str, Suite] = {
             "ch6",
             "thesis ch. 6.2.5: CHI on the point mass with a goal change; CHI vs SAC, CEM-MPC, AIF on "
             "Half-Cheetah run (claims 6-7, 5 seeds)",
-            tasks=("point_mass", "half_cheetah_run"),
+            tasks=("point_mass", "point_mass_goal", "half_cheetah_run"),
             algorithms=("chi", "chi-es", "chi-no-prior", "sac", "cem-mpc", "aif"),
             seeds=(0, 1, 2, 3, 4),
             task_algorithms={
                 "point_mass": ("chi", "chi-es"),
+                "point_mass_goal": ("chi", "chi-es"),
                 "half_cheetah_run": ("chi", "chi-no-prior", "sac", "cem-mpc", "aif"),
             },
         ),

@@ -54,6 +54,12 @@ TASKS: dict[str, TaskSpec] = {
         TaskSpec("half_cheetah_flip", "sb3_aif/HalfCheetahFlip-v0", "Half-Cheetah flip (needs mujoco)"),
         TaskSpec("point_mass", "sb3_aif/PointMassWall-v0", "2-D point mass through a hole in a wall (CHI)"),
         TaskSpec(
+            "point_mass_goal",
+            "sb3_aif/PointMassWall-v0",
+            "the point mass with the goal's position in the observation (CHI)",
+            env_kwargs=dict(observe_goal=True),
+        ),
+        TaskSpec(
             "cup_catch",
             "benchmarks/CupCatch-v0",
             "dm_control ball_in_cup catch: reward 1 while the ball is in the cup (needs dm-control, shimmy)",

@@ -50,7 +50,9 @@ class PointMassWall(gym.Env):
     limits come from wrappers), so learning curves from fixed-length episodes stay comparable.
 
     The observation is the position only: the goal is not observed, so changing it (thesis Fig. 6.9C)
-    is a change of the reward function. From episode ``goal_change_episode`` on (episodes counted by
+    is a change of the reward function. With ``observe_goal=True`` it is (x, y, goal x, goal y), so that
+    the rows of a replay buffer from before and after a change no longer contradict each other. From
+    episode ``goal_change_episode`` on (episodes counted by
     resets of this instance, the first being 0) the goal is ``new_goal``.
 
     ``reset(options={"position": (x, y)})`` starts from an exact position instead.
@@ -64,6 +66,7 @@ class PointMassWall(gym.Env):
     :param start_noise: half-width of the uniform noise added to the start position.
     :param goal_change_episode: first episode with ``new_goal`` (``None``: the goal never changes).
     :param new_goal: the goal from ``goal_change_episode`` on.
+    :param observe_goal: append the goal's position to the observation.
     :param render_mode: ``"rgb_array"`` or ``None``.
     """
 
@@ -80,6 +83,7 @@ class PointMassWall(gym.Env):
         start_noise: float = 0.02,
         goal_change_episode: int | None = None,
         new_goal: Sequence[float] = (0.95, 0.05),
+        observe_goal: bool = False,
         render_mode: str | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -97,7 +101,8 @@ class PointMassWall(gym.Env):
         self.goal_change_episode = goal_change_episode
         self.render_mode = render_mode
 
-        self.observation_space = spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32)
+        self.observe_goal = observe_goal
+        self.observation_space = spaces.Box(0.0, 1.0, shape=(4 if observe_goal else 2,), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
 
         self.episode = -1  # incremented by every reset, so the first episode is 0
@@ -105,6 +110,8 @@ class PointMassWall(gym.Env):
         self.goal = self.initial_goal.copy()
 
     def _obs(self) -> np.ndarray:
+        if self.observe_goal:
+            return np.concatenate([self.position, self.goal]).astype(np.float32)
         return self.position.astype(np.float32)
 
     def _info(self) -> dict[str, Any]:

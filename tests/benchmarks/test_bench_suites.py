@@ -43,7 +43,7 @@ def test_every_algorithm_a_task_runs_can_be_selected_by_name() -> None:
         for task in suite.tasks:
             assert set(suite.algorithms_of(task)) <= set(suite.algorithms), (suite.name, task)
     jobs = {(j.task, j.algorithm) for j in SUITES["ch6"].jobs("cpu", algorithms=["chi-es"])}
-    assert jobs == {("point_mass", "chi-es")}
+    assert jobs == {("point_mass", "chi-es"), ("point_mass_goal", "chi-es")}
     assert {j.algorithm for j in SUITES["ch6"].jobs("cpu", tasks=["half_cheetah_run"])} == {
         "chi",
         "chi-no-prior",

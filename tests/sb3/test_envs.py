@@ -266,3 +266,18 @@ def test_point_mass_render() -> None:
     env.reset(seed=0)
     frame = env.render()
     assert frame is not None and frame.shape == (128, 128, 3) and frame.dtype == np.uint8
+
+
+def test_point_mass_can_observe_its_goal_and_the_change():
+    from sb3_aif.envs.point_mass import PointMassWall
+
+    env = PointMassWall(observe_goal=True, goal_change_episode=1)
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.shape == (4,) and env.observation_space.contains(obs)
+    np.testing.assert_allclose(obs[2:], (0.95, 0.95))
+    np.testing.assert_allclose(obs[:2], env.position, rtol=1e-6)
+    obs, *_ = env.step(np.array([1.0, 1.0]))
+    np.testing.assert_allclose(obs[2:], (0.95, 0.95))
+    obs, _ = env.reset()
+    np.testing.assert_allclose(obs[2:], (0.95, 0.05))  # the moved goal is in the observation
+    assert PointMassWall().reset(seed=0)[0].shape == (2,)
