@@ -407,6 +407,9 @@ class CHIPolicy(ModelScoring, SACPolicy):
             "time_ms": 1e3 * (time.perf_counter() - start),
             "planned_share": self.planned_mask(prior_std).float().mean().item(),
         }
+        if result.n_iterations > 0:
+            # The chosen plan's imagined return (the best candidate's score), to set against the real one.
+            self.last_plan["best_score"] = result.best_score[self.planned_mask(prior_std)].mean().item()
         return result.mean[:, 0]
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
