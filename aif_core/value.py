@@ -9,10 +9,12 @@ discounted sum of the *same* per-step extrinsic values, computed from the real r
 (:func:`extrinsic_returns`), on the states where those returns started. The planner then adds V(s_H) to
 the extrinsic sum; the objective's weights are unchanged.
 
-Targets are Monte Carlo returns of the behaviour that filled the buffer. At an episode's end (terminated
-or truncated) and at the buffer's newest row the last step's value is taken to repeat for ever,
-v_T / (1 - gamma): a terminal state is absorbing in imagination too (the model keeps predicting its
-reward), and a time limit's unknown future is read as more of the same.
+Targets are Monte Carlo returns of the behaviour that filled the buffer. After a terminal step its value
+repeats for ever, v_T / (1 - gamma): a terminal state is absorbing in imagination too (the model keeps
+predicting its reward). After a time limit, and after the buffer's newest row, the future is unknown: the
+return is bootstrapped with the last fitted value of the state reached (before the first fit, the last
+value repeated), as a truncated episode's return must be; a short episode's return is then not mostly
+its last reward times 1 / (1 - gamma).
 """
 
 from __future__ import annotations
@@ -26,15 +28,19 @@ from aif_core.reward import RewardModel
 from aif_core.training import FitResult, fit_reward
 
 
-def extrinsic_returns(step_values: th.Tensor, episode_ends: th.Tensor, gamma: float) -> th.Tensor:
+def extrinsic_returns(
+    step_values: th.Tensor, episode_ends: th.Tensor, gamma: float, tails: th.Tensor | None = None
+) -> th.Tensor:
     """Discounted returns G_t = v_t + gamma G_{t+1} of per-step values, column by column.
 
     :param step_values: (T, B) per-step extrinsic values v_t, each column one env's steps in time order.
     :param episode_ends: (T, B) bool, True on the last step of an episode (terminated or truncated). The
         last row ends a column's data whatever it holds.
     :param gamma: discount in [0, 1).
-    :return: (T, B) returns in ``step_values``' dtype; on an episode's last step G = v / (1 - gamma), the
-        last value repeated for ever.
+    :param tails: (T, B) the value of what follows each end, G_end = v_end + gamma * tail (read at ends
+        only), or None for v_end / (1 - gamma) at every end: the last value repeated for ever, which is
+        an absorbing terminal state's.
+    :return: (T, B) returns in ``step_values``' dtype.
     """
     if not 0.0 <= gamma < 1.0:
         raise ValueError(
@@ -45,11 +51,14 @@ def extrinsic_returns(step_values: th.Tensor, episode_ends: th.Tensor, gamma: fl
             f"step_values and episode_ends must be (T, B) of one shape, got {tuple(step_values.shape)} and "
             f"{tuple(episode_ends.shape)}"
         )
+    if tails is None:
+        tails = step_values / (1.0 - gamma)
+    elif tails.shape != step_values.shape:
+        raise ValueError(f"tails must have the shape {tuple(step_values.shape)}, got {tuple(tails.shape)}")
     returns = th.empty_like(step_values)
-    ahead = step_values[-1] / (1.0 - gamma)
+    ahead = tails[-1]
     for t in range(step_values.shape[0] - 1, -1, -1):
-        tail = step_values[t] / (1.0 - gamma)
-        ahead = th.where(episode_ends[t], tail, step_values[t] + gamma * ahead)
+        ahead = step_values[t] + gamma * th.where(episode_ends[t], tails[t], ahead)
         returns[t] = ahead
     return returns
 

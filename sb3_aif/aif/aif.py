@@ -302,8 +302,10 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
     def _fit_value(self, batch_size: int, learning_rate: float) -> None:
         """Fit ``policy.value_model`` to the discounted extrinsic returns of the whole replay buffer
         (:func:`sb3_aif.common.model_learning.replay_returns`), with the model fits' settings."""
+        policy = self.policy
+        fitted = policy.value_model if bool(policy.value_fitted) else None
         states, returns = replay_returns(
-            self.replay_buffer, self.policy.objective, self.gamma, self.device, self._vec_normalize_env
+            self.replay_buffer, policy.objective, self.gamma, self.device, self._vec_normalize_env, fitted
         )
         fit = self.policy.value_model.fit(
             states, returns, n_epochs=self.n_epochs, batch_size=batch_size, learning_rate=learning_rate,

@@ -14,7 +14,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from aif_core import GaussianEnsemble, Objective, RewardModel, check_finite, fit_ensemble, fit_reward
 from aif_core.training import OptimizerFactory
-from aif_core.value import extrinsic_returns
+from aif_core.value import StateValueModel, extrinsic_returns
 
 
 def check_step(
@@ -89,13 +89,18 @@ def replay_returns(
     gamma: float,
     device: th.device,
     vec_normalize: VecNormalize | None = None,
+    value: StateValueModel | None = None,
 ) -> tuple[th.Tensor, th.Tensor]:
     """Every stored state s_t with the discounted return of the objective's extrinsic values from it
     (:func:`aif_core.value.extrinsic_returns`): the targets of a :class:`aif_core.value.StateValueModel`.
 
     The buffer is read in time order per env (oldest row first when it has wrapped). The rewards are the
     buffer's, in the scale the policy sees, turned into per-step values by
-    :meth:`aif_core.Objective.extrinsic_value`, the planner's conversion of an imagined reward.
+    :meth:`aif_core.Objective.extrinsic_value`, the planner's conversion of an imagined reward. A terminal
+    step's value repeats for ever (an absorbing state). After a time limit (SB3's ``timeouts``) and after
+    each env's newest row the return is bootstrapped with ``value`` of the state reached, when a fitted
+    value is given; else, and where the buffer keeps no next states (``optimize_memory_usage``, which also
+    keeps no timeouts), the last value repeats there too.
 
     :return: (N, S) float32 states and (N,) float32 returns on ``device``.
     """
@@ -105,8 +110,17 @@ def replay_returns(
     if vec_normalize is not None:
         obs, rewards = vec_normalize.normalize_obs(obs), vec_normalize.normalize_reward(rewards)
     values = objective.extrinsic_value(th.as_tensor(np.asarray(rewards), device=device))
-    ends = th.as_tensor(buffer.dones[order] > 0, device=device)
-    returns = extrinsic_returns(values, ends, gamma)
+    dones = buffer.dones[order] > 0
+    tails = values / (1.0 - gamma)
+    if value is not None and not buffer.optimize_memory_usage:
+        unfinished = (dones & (buffer.timeouts[order] > 0)) | (np.arange(n) == n - 1)[:, None]
+        reached = buffer.next_observations[order][unfinished]
+        if vec_normalize is not None:
+            reached = vec_normalize.normalize_obs(reached)
+        with th.no_grad():
+            bootstrap = value(th.as_tensor(np.asarray(reached), dtype=th.float32, device=device))
+        tails[th.as_tensor(unfinished, device=device)] = bootstrap.to(tails.dtype)
+    returns = extrinsic_returns(values, th.as_tensor(dones, device=device), gamma, tails)
     states = th.as_tensor(np.asarray(obs), dtype=th.float32, device=device).flatten(0, 1)
     return states, returns.flatten().float()
 

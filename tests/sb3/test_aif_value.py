@@ -126,3 +126,28 @@ def test_the_value_steers_the_plan_and_a_constant_value_changes_nothing():
 def test_bad_gamma_raises():
     with pytest.raises(ValueError, match="gamma"):
         AIF("MlpPolicy", "Pendulum-v1", terminal_value=True, gamma=1.0, **TINY)
+
+
+def test_time_limits_and_the_newest_rows_bootstrap_with_the_fitted_value():
+    gamma, size, n_rows, c = 0.8, 50, 37, 3.0
+    objective = Objective("reward")
+    buffer, steps = filled_buffer(n_rows, size)
+    states, returns = replay_returns(
+        buffer, objective, gamma, th.device("cpu"), value=lambda s: th.full(s.shape[:1], c)
+    )
+    timeouts = buffer.timeouts[:n_rows] > 0
+    for env in range(2):
+        rewards = [r for _, r, _ in steps[env]]
+        ends = [d for _, _, d in steps[env]]
+        expected, ahead = [], None
+        for t in range(n_rows - 1, -1, -1):
+            if t == n_rows - 1 or (ends[t] and timeouts[t, env]):
+                ahead = rewards[t] + gamma * c  # the future is unknown: the fitted value of s_{t+1}
+            elif ends[t]:
+                ahead = rewards[t] / (1 - gamma)  # terminal: absorbing
+            else:
+                ahead = rewards[t] + gamma * ahead
+            expected.append(ahead)
+        rows = np.arange(n_rows) * 2 + env
+        np.testing.assert_allclose(returns[rows].numpy(), expected[::-1], rtol=1e-5, atol=1e-5)
+    assert timeouts.any() and ((buffer.dones[:n_rows] > 0) & ~timeouts).any()  # both kinds of ends occur
