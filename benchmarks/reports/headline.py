@@ -28,8 +28,9 @@ class Headline:
     :param suite: suite name.
     :param profile: profile name.
     :param task: task name.
-    :param metric: ``"success rate"`` (share of successful episodes) or ``"return"`` (mean return over all
-        of a job's episodes); per seed, then mean ± std over the seeds.
+    :param metric: ``"success rate"`` (share of successful episodes), ``"success after the first"`` (the
+        share of the episodes after the first successful one that succeed) or ``"return"`` (mean return
+        over all of a job's episodes); per seed, then mean ± std over the seeds.
     :param claim: the thesis claim the row bears on, for the page.
     """
 
@@ -42,6 +43,7 @@ class Headline:
 
 HEADLINES = (
     Headline("quick", "cpu", "mountain_car", "success rate", 1),
+    Headline("quick", "cpu", "mountain_car", "success after the first", 1),
     Headline("ch3", "cpu", "cup_catch", "return", 3),
     Headline("ch3", "cpu", "half_cheetah_run", "return", 4),
     Headline("ch3", "cpu", "half_cheetah_flip", "return", 4),
@@ -49,8 +51,14 @@ HEADLINES = (
 )
 
 
+#: AIF options that are off by default, named under the table where a row's AIF jobs used them.
+NOTED_OPTIONS = {"terminal_value": "a learned value past the planning horizon (`terminal_value=True`)"}
+
+
 def _statistic(seed: SeedSummary, metric: str) -> float | None:
-    return seed.success_rate if metric == "success rate" else seed.mean_return
+    if metric == "success rate":
+        return seed.success_rate
+    return seed.success_after_first if metric == "success after the first" else seed.mean_return
 
 
 def headline_markdown(results_dir: Path, headlines: tuple[Headline, ...] = HEADLINES) -> str:
@@ -65,6 +73,7 @@ def headline_markdown(results_dir: Path, headlines: tuple[Headline, ...] = HEADL
         + " |",
         "|" + "---|" * (5 + len(COLUMNS)),
     ]
+    notes: dict[str, list[str]] = defaultdict(list)  # option -> the rows whose AIF jobs used it
     for h in headlines:
         jobs = [j for j in store.load_results(results_dir, h.suite, h.profile) if j.finished]
         by_algorithm: dict[str, list[float]] = defaultdict(list)
@@ -72,25 +81,36 @@ def headline_markdown(results_dir: Path, headlines: tuple[Headline, ...] = HEADL
         for job in jobs:
             if job.path.parent.parent.name != h.task or job.start["algorithm"] not in COLUMNS:
                 continue
+            for option in NOTED_OPTIONS:
+                row = f"{h.task} ({h.suite})"
+                used = job.start["algorithm"] == "aif" and job.start.get("hyperparameters", {}).get(option)
+                if used and row not in notes[option]:
+                    notes[option].append(row)
+            seeds.add(job.start["seed"])
+            budgets.add(job.start["total_timesteps"])
             value = _statistic(summarise_seed(job), h.metric)
             if value is not None:
                 by_algorithm[job.start["algorithm"]].append(value)
-                seeds.add(job.start["seed"])
-                budgets.add(job.start["total_timesteps"])
         if not by_algorithm:
             continue
-        fmt = ".2f" if h.metric == "success rate" else ".1f"
+        fmt = ".1f" if h.metric == "return" else ".2f"
         cells = []
         for algorithm in COLUMNS:
             values = by_algorithm.get(algorithm)
             mean, std = mean_std(values) if values else (None, None)
-            cells.append("–" if values is None else f"{mean:{fmt}} ± {std:{fmt}}")
+            cell = "–" if not values else f"{mean:{fmt}} ± {std:{fmt}}"
+            if values and len(values) < len(seeds):  # e.g. success after the first, of the seeds with one
+                cell += f" (n={len(values)})"
+            cells.append(cell)
         budget = ", ".join(f"{b:,}" for b in sorted(budgets))
         lines.append(
             f"| {h.task} ({h.suite}, {h.profile}) | {budget} | {len(seeds)} | {h.metric} | {h.claim} | "
             + " | ".join(cells)
             + " |"
         )
+    for option, rows in notes.items():
+        if rows:
+            lines.append(f"\nAIF on {', '.join(rows)} adds {NOTED_OPTIONS[option]}, which is off by default.")
     return "\n".join(lines) + "\n"
 
 

@@ -173,6 +173,12 @@ _ZOO_SAC = dict(
     policy_kwargs=dict(log_std_init=-3.67, net_arch=[64, 64]),
 )
 
+#: Mountain Car's goal lies 23-50 decisions from rest, beyond the planner's horizon: its AIF agents (FEEF
+#: and the ch. 3.5 baselines alike) add a learned value past the horizon. Chosen on unreported seeds: the
+#: success rate after the first success was 0.75 without it and 0.99 with it (seeds 100-102); it lowered
+#: Half-Cheetah run's returns, so it is not AIF's default (the side runs: benchmarks/results/side).
+_FAR_GOAL = dict(terminal_value=True)
+
 #: The random agent is AIF with objective "random": it never plans, so its model is kept tiny.
 _RANDOM = dict(ensemble_size=2, horizon=1, n_candidates=2, top_k=1, n_iterations=1, n_epochs=1)
 
@@ -211,6 +217,7 @@ CPU = Profile(
     },
     hyperparameters={
         "aif": _CPU_AIF,
+        "aif@mountain_car": _FAR_GOAL,
         # Random seed episodes before the first plan, as the original code (5 of 100 on Half-Cheetah; 3 of
         # this profile's 20 Cup Catch episodes, against the original's 5 of 50).
         "aif@cup_catch": dict(info_weight=0.1, horizon=12, learning_starts=3 * 250),
@@ -286,6 +293,7 @@ THESIS = Profile(
             policy_kwargs=dict(net_arch=[400, 400, 400], reward_net_arch=[400, 400]),
         ),
         "aif@mountain_car": dict(
+            **_FAR_GOAL,
             ensemble_size=25,
             horizon=30,
             n_iterations=5,
@@ -365,6 +373,7 @@ TEST = Profile(
         },  # fmt: skip
     },
     hyperparameters={
+        "aif@mountain_car": _FAR_GOAL,
         "aif": dict(
             ensemble_size=2,
             horizon=3,

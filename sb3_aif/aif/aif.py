@@ -117,9 +117,9 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         H-step sum.
     :param gamma: the discount of that value (used only with ``terminal_value``).
     :param value_expectile: the expectile tau of the returns that the value regresses (used only with
-        ``terminal_value``). The returns are the behaviour's, mostly exploring: from a state where one
-        episode in ten went on to the goal, the mean return is that of the nine that did not, while an upper
-        expectile stays near what the state can lead to (IQL's in-sample value). 1/2: the mean.
+        ``terminal_value``); 1/2, the default, is their mean. The returns are the behaviour's, mostly
+        exploring; tau > 1/2 leans toward the best of them (IQL's in-sample value), optimism that the
+        bootstrapped tails then carry from fit to fit.
     :param action_noise: optional SB3 action noise added to planned actions while learning.
     :param replay_buffer_class: SB3's replay buffer class: None (``ReplayBuffer``) or a ``ReplayBuffer``
         subclass that keeps its arrays; others raise ``ValueError`` (the model fits read every stored
@@ -180,7 +180,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         reward_fn: RewardFn | None = None,
         terminal_value: bool = False,
         gamma: float = 0.99,
-        value_expectile: float = 0.9,
+        value_expectile: float = 0.5,
         action_noise: ActionNoise | None = None,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,

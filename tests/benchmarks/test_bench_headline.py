@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -39,3 +40,20 @@ def test_splice_replaces_only_the_block():
     assert splice(page, "new\n") == f"top\n{BEGIN}\nnew\n{END}\nbottom\n"
     with pytest.raises(ValueError, match="no headline block"):
         splice("no markers", "new\n")
+
+
+def test_success_after_the_first_and_options_off_by_default_are_named(results_dir: Path):
+    # aif seed 0 succeeds in its one episode after its first success; seed 1's first success is its last
+    # episode, so it has no such share; sac never succeeds.
+    write_synthetic(results_dir)
+    row = (Headline("quick", "test", "mountain_car", "success after the first", 1),)
+    table = headline_markdown(results_dir, row)
+    assert "| success after the first | 1 | 1.00 ± 0.00 (n=1) | – | – | – |" in table
+    assert "off by default" not in table
+    path = results_dir / "quick" / "test" / "mountain_car" / "aif" / "seed0.jsonl"
+    lines = path.read_text().splitlines()
+    start = json.loads(lines[0])
+    start["hyperparameters"] = dict(terminal_value=True)
+    path.write_text("\n".join([json.dumps(start), *lines[1:]]) + "\n")
+    noted = headline_markdown(results_dir, row)
+    assert "AIF on mountain_car (quick) adds a learned value past the planning horizon" in noted
