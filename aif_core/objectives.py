@@ -157,7 +157,7 @@ def ensemble_variance(logvar: th.Tensor) -> th.Tensor:
 
     The members' predicted (aleatoric) variance, summed over state dims and averaged over members, in
     normalised units: (E, M, S) -> (M,). The original code summed over the members instead, E times this
-    value: the same ranking of candidates, its bonus as strong as ours at ``info_weight * E``.
+    value, so its bonus at a given weight equals ours at ``info_weight * E``.
     """
     return _summed_variance(logvar.exp())
 
