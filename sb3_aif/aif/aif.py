@@ -303,7 +303,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         """Fit ``policy.value_model`` to the discounted extrinsic returns of the whole replay buffer
         (:func:`sb3_aif.common.model_learning.replay_returns`), with the model fits' settings."""
         policy = self.policy
-        fitted = policy.value_model if bool(policy.value_fitted) else None
+        fitted = policy.value_model if policy.value_fits > 0 else None
         states, returns = replay_returns(
             self.replay_buffer, policy.objective, self.gamma, self.device, self._vec_normalize_env, fitted
         )
@@ -312,7 +312,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
             holdout_ratio=self.holdout_ratio, cold_start=self.cold_start, patience=self.patience,
             make_optimizer=self.policy.make_model_optimizer, expectile=self.value_expectile,
         )  # fmt: skip
-        self.policy.value_fitted.fill_(True)
+        self.policy.value_fits += 1
         self.logger.record("train/value_loss", fit.train_loss)
         if fit.holdout_mse is not None:
             self.logger.record("train/value_holdout_mse", fit.holdout_mse)

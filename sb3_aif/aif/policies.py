@@ -96,7 +96,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
     :param reward_fn: known reward ``fn(s, a, s_next)`` in place of the learned reward model, or None.
     :param terminal_value: keep a :class:`aif_core.value.StateValueModel` (``value_model``, the reward
         model's hidden sizes) and add its V(s_H), the discounted extrinsic value past the horizon, to
-        every imagined trajectory's extrinsic sum once it has been fitted (``value_fitted``).
+        every imagined trajectory's extrinsic sum once it has been fitted (``value_fits`` > 0).
     :param gamma: the discount of that value's returns.
     """
 
@@ -172,8 +172,9 @@ class AIFPolicy(ModelScoring, BasePolicy):
             min_std=min_std, keep_elites=keep_elites,
         )  # fmt: skip
         self.value_model = StateValueModel(state_dim, self.reward_net_arch) if terminal_value else None
-        #: Whether ``value_model`` has been fitted: an unfitted one adds nothing (and saves with the weights).
-        self.register_buffer("value_fitted", th.tensor(False))
+        #: Fits of ``value_model`` so far, saved with the weights: an unfitted value adds nothing. A float,
+        #: as SB3 takes every state-dict tensor for one (its tests perturb them with ``rand_like``).
+        self.register_buffer("value_fits", th.zeros(()))
         #: Statistics of the last plan (time, best candidate's extrinsic and epistemic values), for logging.
         self.last_plan: dict[str, float] = {}
 
@@ -203,7 +204,7 @@ class AIFPolicy(ModelScoring, BasePolicy):
         init_mean, _ = self.warm_started(self.planner, n_batch, states.device, deterministic)
         last: list[SequenceScores] = []
 
-        value = self.value_model if self.value_model is not None and bool(self.value_fitted) else None
+        value = self.value_model if self.value_model is not None and self.value_fits > 0 else None
 
         def score(actions: th.Tensor) -> th.Tensor:
             last[:] = [self.score_sequences(states, actions, generator, terminal_value=value)]

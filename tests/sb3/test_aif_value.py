@@ -79,7 +79,7 @@ def mountain_car(seed: int = 0) -> AIF:
 def test_value_is_fitted_with_the_models_and_saved(tmp_path):
     model = mountain_car()
     model.learn(300)
-    assert bool(model.policy.value_fitted)
+    assert model.policy.value_fits.item() == model.n_model_fits >= 1
     assert "train/value_loss" in model.logger.name_to_value
     # No reward was seen: every FEEF return is -1/2 per step repeated, -1/2 / (1 - gamma).
     states = th.as_tensor(model.replay_buffer.observations[:300, 0])
@@ -88,7 +88,7 @@ def test_value_is_fitted_with_the_models_and_saved(tmp_path):
     model.save(tmp_path / "m")
     loaded = AIF.load(tmp_path / "m")
     obs = model.replay_buffer.observations[:5, 0]
-    assert bool(loaded.policy.value_fitted)
+    assert loaded.policy.value_fits.item() == model.n_model_fits
     np.testing.assert_array_equal(
         model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0]
     )
@@ -99,7 +99,7 @@ def test_the_value_steers_the_plan_and_a_constant_value_changes_nothing():
     model.learn(300)  # the models learn the car's dynamics from random actions
     policy = model.policy
     start = th.tensor([[-0.5, 0.0]] * 8) + th.randn(8, 2) * th.tensor([0.05, 0.0])
-    policy.value_fitted.fill_(False)
+    policy.value_fits.zero_()
     plain = policy.plan(start, deterministic=True)
     plain_extrinsic = policy.last_plan["extrinsic"]
 
@@ -109,7 +109,7 @@ def test_the_value_steers_the_plan_and_a_constant_value_changes_nothing():
         value.fit(states, fn(states), n_epochs=40, batch_size=128, learning_rate=3e-3)
         return value
 
-    policy.value_fitted.fill_(True)
+    policy.value_fits.fill_(1)
     policy.value_model = value_of(lambda s: th.full_like(s[:, 0], -7.0))
     shifted = policy.plan(start, deterministic=True)
     # A constant adds the same to every candidate: the same plan, its extrinsic value moved by the constant.
