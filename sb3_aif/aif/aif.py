@@ -14,6 +14,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from aif_core import Objective, RewardFn
+from aif_core.validation import check_int
 from sb3_aif.aif.policies import PLANNER_ARGUMENTS, AIFPolicy, MlpPolicy
 from sb3_aif.common.acting import PlannedActing
 from sb3_aif.common.construction import (
@@ -107,6 +108,10 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
     :param train_freq: how often the models are fitted: ``(1, "episode")`` (thesis), an int of steps or a
         ``(n, "step" | "episode")`` tuple. With several envs SB3 only collects by steps: an episode
         frequency is then converted to ``n * episode length`` steps, read from the env's spec.
+    :param reward_window: fit the reward model on each env's ``reward_window`` newest steps only (the
+        ensemble still on the whole buffer), or None: all. Where the reward function changes but the
+        observation does not say so (the point mass whose goal moves), the rows from before the change
+        contradict those after it; outside the window they no longer count.
     :param reward_fn: a known reward ``fn(s, a, s_next) -> r`` on torch tensors in place of the learned
         reward model (thesis §3.4.5), or None.
     :param terminal_value: add a learned value of the imagined final state, V(s_H), to each trajectory's
@@ -178,6 +183,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         learning_starts: int | None = None,
         train_freq: int | tuple[int, str] = (1, "episode"),
         reward_fn: RewardFn | None = None,
+        reward_window: int | None = None,
         terminal_value: bool = False,
         gamma: float = 0.99,
         value_expectile: float = 0.5,
@@ -245,6 +251,9 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         self.holdout_ratio = holdout_ratio
         self.cold_start = cold_start
         self.patience = patience
+        if reward_window is not None:
+            check_int("reward_window", reward_window)
+        self.reward_window = reward_window
         self.value_expectile = value_expectile
         #: Number of model fits so far; actions are random until the first.
         self.n_model_fits = 0

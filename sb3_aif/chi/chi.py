@@ -16,6 +16,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule, TrainFrequencyUnit
 
 from aif_core import Objective, RewardFn
+from aif_core.validation import check_int
 from sb3_aif.chi.policies import PLANNER_ARGUMENTS, CHIPolicy, MlpPolicy
 from sb3_aif.common.acting import PlannedActing
 from sb3_aif.common.construction import (
@@ -167,6 +168,10 @@ class CHI(PlannedActing, SAC):
         float32.
     :param model_train_freq: how often the models are refitted: ``(1, "episode")`` (default, as the thesis'
         model-based agents), an int of steps, or ``(n, "step" | "episode")``; episodes of all envs count.
+    :param reward_window: fit the reward model on each env's ``reward_window`` newest steps only (the
+        ensemble still on the whole buffer), or None: all. Where the reward function changes but the
+        observation does not say so (the point mass whose goal moves), the rows from before the change
+        contradict those after it; outside the window they no longer count.
     :param reward_fn: a known reward ``fn(s, a, s_next) -> r`` on torch tensors in place of the learned
         reward model, or None.
     :param _init_setup_model: build the networks at construction (SB3 convention).
@@ -240,6 +245,7 @@ class CHI(PlannedActing, SAC):
         matmul_dtype: str | None = None,
         model_train_freq: int | tuple[int, str] = (1, "episode"),
         reward_fn: RewardFn | None = None,
+        reward_window: int | None = None,
         _init_setup_model: bool = True,
     ) -> None:
         given = locals()
@@ -304,6 +310,9 @@ class CHI(PlannedActing, SAC):
         self.holdout_ratio = holdout_ratio
         self.cold_start = cold_start
         self.patience = patience
+        if reward_window is not None:
+            check_int("reward_window", reward_window)
+        self.reward_window = reward_window
         self.model_train_freq = check_train_freq("model_train_freq", model_train_freq)
         # Step and episode counts at the last model fit, for model_train_freq.
         self._model_fit_timestep = 0

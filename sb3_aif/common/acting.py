@@ -45,6 +45,9 @@ class PlannedActing:
     (or with) one.
     """
 
+    #: Each env's newest steps the reward model is fitted on (None: the whole buffer); set by the algorithm.
+    reward_window: int | None = None
+
     def _setup_learn(
         self,
         total_timesteps: int,
@@ -228,10 +231,14 @@ class PlannedActing:
         super().load_replay_buffer(path, truncate_last_traj)
 
     def _fit_world_models(self, batch_size: int, learning_rate: float) -> None:
-        """Fit ``policy.ensemble`` and ``policy.reward_model`` on the whole replay buffer (``n_epochs``,
-        ``holdout_ratio``, ``cold_start`` and ``patience`` from the algorithm, the optimizer from the
-        policy)."""
+        """Fit ``policy.ensemble`` and ``policy.reward_model`` on the whole replay buffer, the reward model
+        on each env's ``reward_window`` newest steps where that is set (``n_epochs``, ``holdout_ratio``,
+        ``cold_start`` and ``patience`` from the algorithm, the optimizer from the policy)."""
         transitions = replay_transitions(self.replay_buffer, self.device, self._vec_normalize_env)
+        window = self.reward_window
+        recent = None
+        if window is not None and self.policy.reward_model is not None:
+            recent = replay_transitions(self.replay_buffer, self.device, self._vec_normalize_env, window)
         fit_models(
             self.policy.ensemble,
             self.policy.reward_model,
@@ -244,6 +251,7 @@ class PlannedActing:
             self.cold_start,
             self.patience,
             self.policy.make_model_optimizer,
+            recent,
         )
 
 

@@ -52,16 +52,22 @@ def check_step(
 
 
 def replay_transitions(
-    buffer: ReplayBuffer, device: th.device, vec_normalize: VecNormalize | None = None
+    buffer: ReplayBuffer,
+    device: th.device,
+    vec_normalize: VecNormalize | None = None,
+    recent: int | None = None,
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
     """All stored one-step (s_t, a_t, s_{t+1}, r_t), aligned row by row, as float tensors on ``device``.
 
     Observations and rewards are in the scale the policy sees (VecNormalize's, when the env has one).
-    Actions are the buffer's, scaled to [-1, 1].
+    Actions are the buffer's, scaled to [-1, 1]. With ``recent``, only each env's ``recent`` newest steps.
     """
     n = buffer.buffer_size if buffer.full else buffer.pos
     obs = buffer.observations[:n]
     valid = np.ones(obs.shape[:2], dtype=bool)
+    if recent is not None:
+        age = (buffer.pos - 1 - np.arange(n)) % buffer.buffer_size  # 0: the newest row
+        valid &= (age < recent)[:, None]
     if buffer.optimize_memory_usage:
         # The next state is the next row's state; at an episode end that row holds the reset state, and in
         # a full buffer row ``pos`` lost its state to the newest row's next state.
@@ -137,6 +143,7 @@ def fit_models(
     cold_start: bool,
     patience: int | None = None,
     make_optimizer: OptimizerFactory | None = None,
+    reward_transitions: tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor] | None = None,
 ) -> None:
     """Fit the ensemble (and the reward model, unless a known reward replaces it) and log the losses.
 
@@ -153,6 +160,8 @@ def fit_models(
     :param patience: epochs without held-out progress that end a fit (needs ``holdout_ratio > 0``), or None.
     :param make_optimizer: builds each fit's optimizer from the parameters and the learning rate (the
         policy's ``optimizer_class`` and ``optimizer_kwargs``); None: Adam.
+    :param reward_transitions: the rows the reward model is fitted on, in the same form, or None: the
+        ensemble's ``transitions``.
     """
     start = time.perf_counter()
     states, actions, next_states, rewards = transitions
@@ -168,6 +177,9 @@ def fit_models(
         logger.record("train/model_holdout_nll", dynamics.holdout_loss)
         logger.record("train/model_holdout_mse", dynamics.holdout_mse)
     if reward_model is not None:
+        if reward_transitions is not None:
+            states, actions, next_states, rewards = reward_transitions
+            check_finite("replay buffer", states, actions, next_states, rewards)
         reward = fit_reward(reward_model, states, actions, rewards, next_states=next_states, **fit)
         logger.record("train/reward_loss", reward.train_loss)
         if reward.holdout_mse is not None:
