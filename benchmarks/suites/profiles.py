@@ -209,6 +209,10 @@ CPU = Profile(
         # The goal moves at half the episodes (thesis Fig. 6.9: at episode 250 of a longer run).
         "point_mass": TaskSettings(100, 1, n_episodes=100, env_kwargs=dict(goal_change_episode=50)),
         "point_mass_goal": TaskSettings(100, 1, n_episodes=100, env_kwargs=dict(goal_change_episode=50)),
+        # Validation of exploration on two sparse dm_control tasks the thesis does not use: 1000 raw steps,
+        # action repeat 4 (250 decisions), 10 episodes.
+        "cartpole_sparse": TaskSettings(episode_steps=1000, action_repeat=4, n_episodes=10),
+        "reacher_hard": TaskSettings(episode_steps=1000, action_repeat=4, n_episodes=10),
         # The original code's 1000 raw steps, action repeat 4 (250 decisions); 20 episodes cover claim 3's
         # "asymptote in about 20 episodes".
         "cup_catch": TaskSettings(episode_steps=1000, action_repeat=4, n_episodes=20),
@@ -274,6 +278,8 @@ THESIS = Profile(
         # Fig. 6.9 moves the goal at episode 250; here it moves at half the episodes, so 500 episodes.
         "point_mass": TaskSettings(100, 1, n_episodes=500, env_kwargs=dict(goal_change_episode=250)),
         "point_mass_goal": TaskSettings(100, 1, n_episodes=500, env_kwargs=dict(goal_change_episode=250)),
+        "cartpole_sparse": TaskSettings(episode_steps=1000, action_repeat=4, n_episodes=20),
+        "reacher_hard": TaskSettings(episode_steps=1000, action_repeat=4, n_episodes=20),
         # Original code: 1000 raw steps, action repeat 4; Fig. 3.2B spans 50 episodes.
         "cup_catch": TaskSettings(episode_steps=1000, action_repeat=4, n_episodes=50),
         # AntMaze_UMaze-v5's default 700 raw steps, action repeat 4; Fig. 3.3C: 35 episodes.
@@ -350,6 +356,8 @@ TEST = Profile(
         "mountain_car": TaskSettings(episode_steps=30, action_repeat=3, n_episodes=30),
         "point_mass": TaskSettings(10, 1, n_episodes=4, env_kwargs=dict(goal_change_episode=2)),
         "point_mass_goal": TaskSettings(10, 1, n_episodes=4, env_kwargs=dict(goal_change_episode=2)),
+        "cartpole_sparse": TaskSettings(episode_steps=20, action_repeat=4, n_episodes=2),
+        "reacher_hard": TaskSettings(episode_steps=20, action_repeat=4, n_episodes=2),
         "half_cheetah_run": TaskSettings(episode_steps=20, action_repeat=2, n_episodes=3),
         "half_cheetah_flip": TaskSettings(episode_steps=20, action_repeat=2, n_episodes=3),
         "cup_catch": TaskSettings(episode_steps=40, action_repeat=4, n_episodes=3),

@@ -86,6 +86,14 @@ SUITES: dict[str, Suite] = {
             },
         ),
         Suite(
+            "validation",
+            "exploration on sparse tasks the thesis does not use: AIF (FEEF) and SAC on dm_control's "
+            "cartpole swingup_sparse and reacher hard (episodes to the first reward)",
+            tasks=("cartpole_sparse", "reacher_hard"),
+            algorithms=("aif", "sac"),
+            seeds=(0, 1, 2),
+        ),
+        Suite(
             "ch6",
             "thesis ch. 6.2.5: CHI on the point mass with a goal change; CHI vs SAC, CEM-MPC, AIF on "
             "Half-Cheetah run (claims 6-7, 5 seeds)",

@@ -8,6 +8,9 @@
 - ``benchmarks/DMC-cheetah-run-v0``, ``benchmarks/DMC-walker-walk-v0``: dm_control's ``cheetah`` / ``run``
   and ``walker`` / ``walk`` through shimmy, state observations flattened to float32 as Cup Catch's (17 and
   24 values), dm_control's own 1000-step episodes (time limit, truncation) and rewards.
+- ``benchmarks/DMC-cartpole-swingup_sparse-v0``, ``benchmarks/DMC-reacher-hard-v0``: the same for two
+  sparse dm_control tasks (reward 1 inside a target region, else 0), with ``info["is_success"]`` on the
+  rewarded steps.
 - ``benchmarks/HalfCheetah-v5``: gymnasium's ``HalfCheetah-v5`` (MuJoCo, 17 values, forward-velocity
   reward minus a control cost), with the raw-step time limit and action repeat of the other tasks.
 - ``benchmarks/AntMazeUMaze-v0``: gymnasium-robotics ``AntMaze_UMaze-v5`` without contact forces; the
@@ -37,6 +40,12 @@ ANT_MAZE_ID = "benchmarks/AntMazeUMaze-v0"
 DMC_TASKS = {
     "benchmarks/DMC-cheetah-run-v0": ("cheetah", "run"),
     "benchmarks/DMC-walker-walk-v0": ("walker", "walk"),
+}
+#: The same for dm_control's sparse tasks, whose reward is 1 inside a target region and 0 elsewhere: the
+#: validation suite's tasks, beside Mountain Car, for exploration that the thesis does not test.
+SPARSE_DMC_TASKS = {
+    "benchmarks/DMC-cartpole-swingup_sparse-v0": ("cartpole", "swingup_sparse"),
+    "benchmarks/DMC-reacher-hard-v0": ("reacher", "hard"),
 }
 HALF_CHEETAH_ID = "benchmarks/HalfCheetah-v5"
 
@@ -78,8 +87,10 @@ class Float32Action(gym.ActionWrapper):
         return np.asarray(action, dtype=self.env.action_space.dtype)
 
 
-class CupSuccess(gym.Wrapper):
-    """``info["is_success"]``: the ball is in the cup (dm_control's reward is exactly that indicator)."""
+class RewardedSuccess(gym.Wrapper):
+    """``info["is_success"]``: the step was rewarded, for tasks whose reward is an indicator (Cup Catch:
+    the ball is in the cup; cartpole swingup_sparse: the pole is up and the cart centred; reacher hard:
+    the finger is in the target)."""
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
@@ -97,7 +108,7 @@ def make_cup_catch(
     :param render_mode: gymnasium render mode (shimmy's: ``"rgb_array"``, ``"human"``, ...).
     """
     env = TimeLimit(
-        CupSuccess(flat_dmc("ball_in_cup", "catch", render_mode)), max_episode_steps=episode_steps
+        RewardedSuccess(flat_dmc("ball_in_cup", "catch", render_mode)), max_episode_steps=episode_steps
     )
     return ActionRepeat(env, action_repeat)
 
@@ -128,6 +139,22 @@ def make_dmc(
     :param render_mode: gymnasium render mode (shimmy's).
     """
     return ActionRepeat(TimeLimit(flat_dmc(domain, task, render_mode), episode_steps), action_repeat)
+
+
+def make_sparse_dmc(
+    domain: str, task: str, episode_steps: int = 1000, action_repeat: int = 4, render_mode: str | None = None
+) -> gym.Env:
+    """:func:`make_dmc` of a task whose reward is an indicator, with ``info["is_success"]`` on the rewarded
+    steps (:class:`RewardedSuccess`).
+
+    :param domain: dm_control domain.
+    :param task: its task.
+    :param episode_steps: raw environment steps per episode.
+    :param action_repeat: raw steps per agent decision.
+    :param render_mode: gymnasium render mode (shimmy's).
+    """
+    env = RewardedSuccess(flat_dmc(domain, task, render_mode))
+    return ActionRepeat(TimeLimit(env, episode_steps), action_repeat)
 
 
 def make_half_cheetah(
@@ -221,6 +248,7 @@ def register_task_envs() -> None:
     factories = [(CUP_CATCH_ID, make_cup_catch, {}), (ANT_MAZE_ID, make_ant_maze, {})]
     factories.append((HALF_CHEETAH_ID, make_half_cheetah, {}))
     factories += [(i, make_dmc, dict(domain=d, task=t)) for i, (d, t) in DMC_TASKS.items()]
+    factories += [(i, make_sparse_dmc, dict(domain=d, task=t)) for i, (d, t) in SPARSE_DMC_TASKS.items()]
     for env_id, factory, kwargs in factories:
         if env_id not in gym.envs.registry:
             entry_point = f"{__name__}:{factory.__name__}"

@@ -77,6 +77,20 @@ TASKS: dict[str, TaskSpec] = {
             "dm_control walker walk, state observations (needs dm-control, shimmy)",
         ),
         TaskSpec(
+            "cartpole_sparse",
+            "benchmarks/DMC-cartpole-swingup_sparse-v0",
+            "dm_control cartpole swingup_sparse: reward 1 while the pole is up and the cart centred",
+            max_reward=1.0,
+            reward_per_raw_step=True,
+        ),
+        TaskSpec(
+            "reacher_hard",
+            "benchmarks/DMC-reacher-hard-v0",
+            "dm_control reacher hard: reward 1 while the finger is in the small target",
+            max_reward=1.0,
+            reward_per_raw_step=True,
+        ),
+        TaskSpec(
             "half_cheetah",
             "benchmarks/HalfCheetah-v5",
             "gymnasium's HalfCheetah-v5: forward velocity minus control cost (needs mujoco)",
