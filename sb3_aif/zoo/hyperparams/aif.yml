@@ -28,6 +28,7 @@ sb3_aif/SparseMountainCar-v0:
   reward_next_state: true
   propagation: mean
   n_particles: 5
+  terminal_value: true  # a learned value past the horizon: the goal lies beyond it (AIF's docs, Notes)
   policy_kwargs: "dict(net_arch=[64, 64], reward_net_arch=[64, 64])"
 
 sb3_aif/HalfCheetahRun-v0: &half_cheetah
