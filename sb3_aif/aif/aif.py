@@ -316,12 +316,12 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         states, returns = replay_returns(
             self.replay_buffer, policy.objective, self.gamma, self.device, self._vec_normalize_env, fitted
         )
-        fit = self.policy.value_model.fit(
+        fit = policy.value_model.fit(
             states, returns, n_epochs=self.n_epochs, batch_size=batch_size, learning_rate=learning_rate,
             holdout_ratio=self.holdout_ratio, cold_start=self.cold_start, patience=self.patience,
-            make_optimizer=self.policy.make_model_optimizer, expectile=self.value_expectile,
+            make_optimizer=policy.make_model_optimizer, expectile=self.value_expectile,
         )  # fmt: skip
-        self.policy.value_fits += 1
+        policy.value_fits += 1
         self.logger.record("train/value_loss", fit.train_loss)
         if fit.holdout_mse is not None:
             self.logger.record("train/value_holdout_mse", fit.holdout_mse)

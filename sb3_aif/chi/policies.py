@@ -389,27 +389,29 @@ class CHIPolicy(ModelScoring, SACPolicy):
         """First mean action, in [-1, 1]^A, of the CHI plan for each of the (B, S) states (Algorithm 3)."""
         start = time.perf_counter()
         generator = self.planning_generator(deterministic, states.device)
-        previous = None
+        warm = None
         if self.proposal != "amortised":
-            previous = self.warm_started(self.planner, states.shape[0], states.device, deterministic)
+            warm = self.warm_started(self.planner, states.shape[0], states.device, deterministic)
         if self.proposal == "previous":
-            (prior_mean, prior_std), previous = previous, None
+            prior_mean, prior_std = warm
         else:
             prior_mean, prior_std = self.amortised_prior(states)
-        result = self.iterate(states, prior_mean, prior_std, generator, previous)
-        if self.proposal != "amortised":
+        alternative = warm if self.proposal == "mixture" else None
+        result = self.iterate(states, prior_mean, prior_std, generator, alternative)
+        if warm is not None:
             self.keep_plan(result.mean, deterministic)
-        warn_non_finite_scores(result.best_score[self.planned_mask(prior_std)])
+        planned = self.planned_mask(prior_std)
+        warn_non_finite_scores(result.best_score[planned])
         self.last_plan = {
             "iterations": float(result.n_iterations),
             "amortised_std": prior_std.mean().item(),
             "kl_init_final": result.kl_init_final.mean().item(),
             "time_ms": 1e3 * (time.perf_counter() - start),
-            "planned_share": self.planned_mask(prior_std).float().mean().item(),
+            "planned_share": planned.float().mean().item(),
         }
         if result.n_iterations > 0:
             # The chosen plan's imagined return (the best candidate's score), to set against the real one.
-            self.last_plan["best_score"] = result.best_score[self.planned_mask(prior_std)].mean().item()
+            self.last_plan["best_score"] = result.best_score[planned].mean().item()
         return result.mean[:, 0]
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
