@@ -168,12 +168,28 @@ def claim3(idx: Index) -> Verdict:
     last = seed_mean(groups[best], lambda j: window(j, "return")[0])
     if min(len(j.episodes) for j in groups[best]) > 20:
         ok = ok and at20[best] >= SIMILAR_SHARE * last
+    spread = {a: [window(j, "return", 20)[0] for j in js] for a, js in groups.items()}
     evidence = (
         ", ".join(f"{a} {v:.1f}" for a, v in at20.items())
         + f" (episodes 16-20); {best} last 5: {last:.1f}"
         + notes
+        + "; the seeds' range of episodes 16-20: "
+        + ", ".join(f"{a} {min(v):.0f}-{max(v):.0f}" for a, v in spread.items())
+        + "; episodes without a catch after the first catch: "
+        + ", ".join(f"{a} {_lost(js)}" for a, js in groups.items())
     )
     return Verdict(3, statement, rule, HOLDS if ok else FAILS, evidence, _used(groups))
+
+
+def _lost(jobs: list[JobRecords]) -> str:
+    """'k/n': of the n episodes after each seed's first rewarded one, the k that earned nothing."""
+    lost = total = 0
+    for job in jobs:
+        returns = [e["return"] for e in job.episodes]
+        first = next((i for i, r in enumerate(returns) if r > 0), len(returns))
+        after = returns[first + 1 :]
+        lost, total = lost + sum(r <= 0 for r in after), total + len(after)
+    return f"{lost}/{total}"
 
 
 def _better(idx: Index, suite: str, task: str, agent: str, base: str) -> tuple[bool | None, str]:

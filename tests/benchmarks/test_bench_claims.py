@@ -66,6 +66,14 @@ def test_claims_3_4_5() -> None:
     assert verdicts(cup)[3][0] == FAILS  # SAC far below the best
     cup[-1] = job("ch3", "cup_catch", "sac", 0, [ep(85)] * 20)
     assert verdicts(cup)[3][0] == HOLDS
+    # The evidence counts, per agent, the episodes after the first catch that earned nothing, and the
+    # seeds' range: here aif catches in episode 2, then loses 3 of the 18 episodes after it.
+    returns = [0, 100, *([0] * 3), *([100] * 15)]
+    cup[0] = job("ch3", "cup_catch", "aif", 0, [ep(r) for r in returns])
+    cup.append(job("ch3", "cup_catch", "aif", 1, [ep(60)] * 20))
+    evidence = verdicts(cup)[3][1]
+    assert "episodes without a catch after the first catch: aif 3/37, aif-reward 0/19" in evidence
+    assert "range of episodes 16-20: aif 60-100, aif-reward 95-95" in evidence
     cheetah = [job("ch3", "half_cheetah_run", a, 0, [ep(r)] * 10) for a, r in (("aif", 50), ("sac", 100))]
     assert verdicts(cheetah)[4][0] == FAILS  # worse on run: fails whatever flip shows
     cheetah = [job("ch3", t, a, 0, [ep(r)] * 10) for t in ("half_cheetah_run", "half_cheetah_flip")
