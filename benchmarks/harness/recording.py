@@ -13,6 +13,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 
@@ -23,6 +24,7 @@ from benchmarks.suites.maze import MazeCoverage
 #: and the job runner dumps at every episode end (``log_interval=1``), so each value is the episode's mean.
 LOGGED_PREFIXES = ("plan/",)
 LOGGED_KEYS = (
+    "train/ent_coef",
     "train/model_nll",
     "train/model_holdout_mse",
     "train/reward_holdout_mse",
@@ -192,8 +194,30 @@ class RecorderCallback(BaseCallback):
                 values[key.split("/", 1)[-1] if key in LOGGED_KEYS else key.replace("/", "_")] = value
         return values
 
+    def _actor_entropy(self, n_steps: int) -> dict[str, float]:
+        """For agents with a SAC actor (SAC, CHI): -E[log pi(a|s)] over the newest ``n_steps`` states of the
+        first env's replay rows (the episode that just ended, shifted by the one step that SB3 stores after
+        the callbacks), one sample of the tanh-squashed Gaussian per state, and SAC's target entropy, which
+        its learned temperature steers the entropy towards.
+
+        The samples draw from forked torch generators, so recording leaves the run's random stream as it is.
+        """
+        model, buffer = self.model, getattr(self.model, "replay_buffer", None)
+        if not hasattr(model, "actor") or not hasattr(model, "target_entropy") or buffer is None:
+            return {}
+        newest = (buffer.pos - 1 - np.arange(min(n_steps, buffer.size()))) % buffer.buffer_size
+        obs = buffer.to_torch(buffer.observations[newest, 0])
+        devices = [obs.device.index or 0] if obs.device.type == "cuda" else []
+        with th.random.fork_rng(devices=devices), th.no_grad():
+            _, log_prob = model.actor.action_log_prob(obs)
+        return dict(actor_entropy=float(-log_prob.mean()), target_entropy=float(model.target_entropy))
+
     def _on_step(self) -> bool:
         dones = np.asarray(self.locals["dones"])
-        extras = self._logged_values() if dones.any() else None
+        extras = None
+        if dones.any():
+            lengths = [info["episode"]["l"] for done, info in zip(dones, self.locals["infos"]) if done
+                       and "episode" in info]  # fmt: skip
+            extras = {**self._logged_values(), **(self._actor_entropy(max(lengths)) if lengths else {})}
         self.recorder.on_step(self.num_timesteps, dones, self.locals["infos"], self.locals["new_obs"], extras)
         return True

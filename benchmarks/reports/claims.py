@@ -264,9 +264,11 @@ def claim6(idx: Index) -> Verdict:
 
 def _goal_change_diagnostics(jobs: list[JobRecords]) -> str:
     """Seed means before and after the goal change (no bearing on the verdict) of the return, the reward
-    model's held-out error (the goal is not observed, so rewards of both goals are fitted at once) and the
-    share of episodes that reach the goal."""
-    halves: dict[str, list[tuple[float, float]]] = {"return": [], "reward_holdout_mse": [], "success": []}
+    model's held-out error (the goal is not observed, so rewards of both goals are fitted at once), the
+    share of episodes that reach the goal, and SAC's actor entropy and temperature beside its target
+    entropy (a learned temperature holds the entropy near the target, and with it the amortised std)."""
+    keys = ("return", "reward_holdout_mse", "success", "actor_entropy", "ent_coef")
+    halves: dict[str, list[tuple[float, float]]] = {key: [] for key in keys}
     for job in jobs:
         change = job.start["env_kwargs"]["goal_change_episode"]
         for key, pair in halves.items():
@@ -276,6 +278,8 @@ def _goal_change_diagnostics(jobs: list[JobRecords]) -> str:
                 pair.append((float(np.mean(before)), float(np.mean(after))))
     text = [f"{name} before / after the change {b:.3g} / {a:.3g}"
             for name, pairs in halves.items() if pairs for b, a in [np.mean(pairs, axis=0)]]  # fmt: skip
+    targets = {e["target_entropy"] for j in jobs for e in j.episodes if e.get("target_entropy") is not None}
+    text += [f"target entropy {t:.3g}" for t in sorted(targets)]
     return "diagnostics (seed means): " + ", ".join(text) if text else "no diagnostics recorded"
 
 

@@ -91,7 +91,8 @@ def point_mass(std_after: float) -> JobRecords:
     # 8 episodes, the goal moves after episode 4 (goal_change_episode=4 counts episodes from 0).
     stds = [1.0, 0.8, 0.3, 0.2, std_after, 0.5, 0.3, 0.2]
     mse = [0.0, 0.0, 0.0, 0.0, 0.2, 0.4, 0.6, 0.8]
-    episodes = [ep(-i, i in (3, 4), plan_amortised_std=s, plan_kl_init_final=2 * s, reward_holdout_mse=m)
+    episodes = [ep(-i, i in (3, 4), plan_amortised_std=s, plan_kl_init_final=2 * s, reward_holdout_mse=m,
+                   actor_entropy=-1.5 - 0.1 * i, target_entropy=-2.0)
                 for i, (s, m) in enumerate(zip(stds, mse, strict=True), start=1)]  # fmt: skip
     return job("ch6", "point_mass", "chi", 0, episodes, goal_change_episode=4)
 
@@ -104,6 +105,8 @@ def test_claims_6_7() -> None:
     assert "return before / after the change -2.5 / -6.5" in evidence
     assert "reward_holdout_mse before / after the change 0 / 0.5" in evidence
     assert "success before / after the change 0.5 / 0" in evidence
+    assert "actor_entropy before / after the change -1.75 / -2.15" in evidence
+    assert "target entropy -2" in evidence and "ent_coef" not in evidence  # not recorded: not shown
     chi = [job("ch6", "half_cheetah_run", a, 0, [ep(r)] * 10) for a, r in
            (("chi", 300), ("sac", 100), ("cem-mpc", 200))]  # fmt: skip
     assert verdicts(chi)[7][0] == HOLDS

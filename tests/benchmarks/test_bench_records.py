@@ -66,10 +66,34 @@ def test_records_of_aif_and_sac_jobs(results_dir: Path) -> None:
             assert all(r["plan_time_ms"] > 0 and "model_nll" in r for r in planned)
         else:
             assert not planned
+        # SAC's actor: its entropy on the episode's states beside the target its temperature steers to.
+        for r in episodes:
+            if algorithm == "sac":
+                assert r["target_entropy"] == -1.0 and np.isfinite(r["actor_entropy"])
+            else:
+                assert "actor_entropy" not in r
         # A finished job is skipped, its file untouched.
         before = path.read_bytes()
         assert run_job(job, results_dir, threads=1).status == "skipped"
         assert path.read_bytes() == before
+
+
+def test_recording_the_actor_entropy_leaves_the_run_unchanged(tmp_path: Path, monkeypatch) -> None:
+    from benchmarks.harness.recording import RecorderCallback
+
+    def temperatures(folder: Path) -> list[float]:
+        job = Job("ch3", "mountain_car", "sac", 0, "test")
+        assert run_job(job, folder, threads=1).status == "finished"
+        episodes = [r for r in store.read_records(job.path(folder)) if r["type"] == "episode"]
+        return [r["ent_coef"] for r in episodes if "ent_coef" in r]
+
+    recorded = temperatures(tmp_path / "recorded")
+    monkeypatch.setattr(RecorderCallback, "_actor_entropy", lambda self, n_steps: {})
+    # SAC's learned temperature follows its sampled actions (the sparse task's returns are all 0). The
+    # entropy's samples come from a forked generator, so the temperatures are the same without them.
+    unrecorded = temperatures(tmp_path / "unrecorded")
+    assert len(recorded) > 20 and len(set(recorded)) > 20
+    assert unrecorded == recorded
 
 
 def test_coverage_grid_counts_cells() -> None:
