@@ -216,8 +216,8 @@ class RecorderCallback(BaseCallback):
         dones = np.asarray(self.locals["dones"])
         extras = None
         if dones.any():
-            lengths = [info["episode"]["l"] for done, info in zip(dones, self.locals["infos"]) if done
-                       and "episode" in info]  # fmt: skip
+            # Monitor puts "episode" in the infos of the episodes that just ended.
+            lengths = [info["episode"]["l"] for info in self.locals["infos"] if "episode" in info]
             extras = {**self._logged_values(), **(self._actor_entropy(max(lengths)) if lengths else {})}
         self.recorder.on_step(self.num_timesteps, dones, self.locals["infos"], self.locals["new_obs"], extras)
         return True

@@ -161,20 +161,20 @@ def claim3(idx: Index) -> Verdict:
     missing = _missing("ch3", "cup_catch", agents, idx)
     if missing:
         return Verdict(3, statement, rule, NOT_RUN, missing, _used(groups))
-    at20 = {a: seed_mean(js, lambda j: window(j, "return", 20)[0]) for a, js in groups.items()}
+    per_seed = {a: [window(j, "return", 20)[0] for j in js] for a, js in groups.items()}
+    at20 = {a: float(np.mean(v)) for a, v in per_seed.items()}
     notes = "".join(window(j, "return", 20)[1] for js in groups.values() for j in js)
     best = max(at20, key=at20.get)
     ok = at20[best] > 0 and all(v >= SIMILAR_SHARE * at20[best] for v in at20.values())
     last = seed_mean(groups[best], lambda j: window(j, "return")[0])
     if min(len(j.episodes) for j in groups[best]) > 20:
         ok = ok and at20[best] >= SIMILAR_SHARE * last
-    spread = {a: [window(j, "return", 20)[0] for j in js] for a, js in groups.items()}
     evidence = (
         ", ".join(f"{a} {v:.1f}" for a, v in at20.items())
         + f" (episodes 16-20); {best} last 5: {last:.1f}"
         + notes
         + "; the seeds' range of episodes 16-20: "
-        + ", ".join(f"{a} {min(v):.0f}-{max(v):.0f}" for a, v in spread.items())
+        + ", ".join(f"{a} {min(v):.0f}-{max(v):.0f}" for a, v in per_seed.items())
         + "; episodes without a catch after the first catch: "
         + ", ".join(f"{a} {_lost(js)}" for a, js in groups.items())
     )

@@ -35,6 +35,7 @@ import torch as th
 from benchmarks.harness.machine import commit_info, machine_info
 from benchmarks.harness.store import now, write_report
 from benchmarks.studies.samples import random_transitions, superiority
+from sb3_aif.common.model_learning import replay_transitions
 
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "validation"
 TASKS = ("mountain_car", "cartpole_sparse", "reacher_hard", "cup_catch")
@@ -67,11 +68,10 @@ def _stacked(rows: list[np.ndarray]) -> th.Tensor:
     return th.as_tensor(np.stack(rows), dtype=th.float32)
 
 
-def gain_share(objective: Any, ensemble: Any, states: th.Tensor, actions: th.Tensor) -> th.Tensor:
-    """(N,) epistemic value of ``objective`` at each (s, a), divided by ln E (its maximum)."""
-    with th.no_grad():
-        mean, logvar = ensemble(states, actions)
-    return objective.epistemic_value(mean, logvar) / float(np.log(ensemble.n_members))
+def gain_share(objective: Any, moments: tuple[th.Tensor, th.Tensor], n_members: int) -> th.Tensor:
+    """(N,) epistemic value of ``objective`` from the ensemble's (E, N, S) means and log-variances, divided
+    by ln E (its maximum)."""
+    return objective.epistemic_value(*moments) / float(np.log(n_members))
 
 
 def run(task: str, seed: int, n_familiar: int = 2, profile: str = "cpu") -> dict[str, Any]:
@@ -96,25 +96,31 @@ def run(task: str, seed: int, n_familiar: int = 2, profile: str = "cpu") -> dict
     planned_s, planned_a, planned_return = planned_episode(model, env, seed + 2000)
     env.close()
 
-    buffer = model.replay_buffer
-    fitted = th.cat(
-        [th.as_tensor(buffer.observations[: buffer.pos, 0]), th.as_tensor(buffer.actions[: buffer.pos, 0])], 1
-    ).float()
+    fitted_s, fitted_a, _, _ = replay_transitions(model.replay_buffer, model.device)
+    fitted = th.cat([fitted_s, fitted_a], 1)
     centre, scale = fitted.mean(0), fitted.std(0).clamp_min(1e-6)
-    fitted = (fitted - centre) / scale
-    familiar_distance = nearest_distance((th.cat([familiar_s, familiar_a], 1) - centre) / scale, fitted)
-    planned_distance = nearest_distance((th.cat([planned_s, planned_a], 1) - centre) / scale, fitted)
+
+    def standard(states: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        return (th.cat([states, actions], 1) - centre) / scale
+
+    fitted = standard(fitted_s, fitted_a)
+    familiar_distance = nearest_distance(standard(familiar_s, familiar_a), fitted)
+    planned_distance = nearest_distance(standard(planned_s, planned_a), fitted)
     threshold = float(np.percentile(familiar_distance.numpy(), NOVEL_PERCENTILE))
     novel = planned_distance > threshold
 
     policy = model.policy
+    n_members = policy.ensemble.n_members
+    with th.no_grad():
+        familiar_moments = policy.ensemble(familiar_s, familiar_a)
+        planned_moments = policy.ensemble(planned_s, planned_a)
     figures: dict[str, Any] = {}
     for name, objective in (
         ("floor", policy.objective),
         ("no_floor", replace(policy.objective, ig_variance_floor=0.0)),
     ):
-        familiar_gain = gain_share(objective, policy.ensemble, familiar_s, familiar_a)
-        planned_gain = gain_share(objective, policy.ensemble, planned_s, planned_a)
+        familiar_gain = gain_share(objective, familiar_moments, n_members)
+        planned_gain = gain_share(objective, planned_moments, n_members)
         novel_gain = planned_gain[novel]
         figures[name] = dict(
             familiar_median=float(familiar_gain.median()),
@@ -130,7 +136,7 @@ def run(task: str, seed: int, n_familiar: int = 2, profile: str = "cpu") -> dict
             n_random_episodes=n_random,
             n_familiar_episodes=n_familiar,
             decisions_per_episode=decisions,
-            n_members=policy.ensemble.n_members,
+            n_members=n_members,
             ig_variance_floor=policy.objective.ig_variance_floor,
             novel_percentile=NOVEL_PERCENTILE,
         ),  # fmt: skip
