@@ -17,12 +17,19 @@ only a run that will plan at least :data:`AUTO_COMPILE_PLANS` times.
 Inductor keeps what it compiled on disk (its FX-graph and kernel caches), so a later process with the same
 shapes loads the kernels instead of generating them and pays only for tracing. Its cache lives in
 ``$TORCHINDUCTOR_CACHE_DIR`` where that is set, else in :func:`default_cache_dir`, under the user's cache
-folder, which outlives a reboot (inductor's own default is the temporary folder).
+folder, which outlives a reboot (inductor's own default is the temporary folder). Before its first CPU
+kernel, every process also probes which vector instruction sets the C++ compiler can build and load, one
+child Python per set (about 1.5 s on a 2-core machine, a third of a warm start); :func:`settle_vec_isa`
+records a probe that passed every set in that folder, so that later processes of the same torch, compiler
+and CPU skip it.
 """
 
 from __future__ import annotations
 
+import json
 import os
+import platform
+import shutil
 import time
 import warnings
 from collections.abc import Callable
@@ -57,6 +64,66 @@ def default_cache_dir() -> str:
     return os.path.join(root, "sb3_aif", "torchinductor")
 
 
+#: The file of :func:`settle_vec_isa`'s record, in inductor's cache folder.
+VEC_ISA_RECORD = "sb3_aif_vec_isa.json"
+
+#: Whether this process has run :func:`settle_vec_isa` (the first compiled call on CPU runs it).
+_vec_isa_settled = False
+
+
+def settle_vec_isa() -> bool:
+    """Skip inductor's per-process probe of the CPU's vector instruction sets where an earlier process of
+    the same torch, C++ compiler and CPU found that the compiler builds and loads every one of them; else
+    probe now and record a probe that passed every set. Returns whether the probe is skipped from now on
+    (inductor's ``cpp.vec_isa_ok`` set to True, which then trusts every set the CPU reports).
+
+    The record is read from and written to :data:`VEC_ISA_RECORD` in ``$TORCHINDUCTOR_CACHE_DIR``. Probing
+    here, before the first compile, keeps inductor's cache keys the same in the first process as in later
+    ones (the setting is part of them). A choice of the user's (``TORCHINDUCTOR_VEC_ISA_OK``), a set that
+    failed its probe, or a platform other than x86-64 Linux leaves inductor's own probe in place.
+    """
+    from torch._inductor import config
+
+    if config.cpp.vec_isa_ok is not None or platform.machine() != "x86_64" or platform.system() != "Linux":
+        return bool(config.cpp.vec_isa_ok)
+    try:
+        from torch._inductor import cpu_vec_isa
+        from torch._inductor.cpp_builder import get_cpp_compiler
+
+        cpu_flags = set(cpu_vec_isa.x86_isa_checker())
+        candidates = [
+            isa for isa in cpu_vec_isa.supported_vec_isa_list if all(f in cpu_flags for f in str(isa).split())
+        ]
+        compiler = os.path.realpath(shutil.which(get_cpp_compiler()) or get_cpp_compiler())
+        key = dict(
+            torch=th.__version__,
+            compiler=compiler,
+            compiler_mtime=os.stat(compiler).st_mtime,
+            isas=sorted(str(isa) for isa in candidates),
+        )
+        path = os.path.join(os.environ["TORCHINDUCTOR_CACHE_DIR"], VEC_ISA_RECORD)
+        if not (os.path.isfile(path) and _read_json(path) == key):
+            if not candidates or len(cpu_vec_isa.valid_vec_isa_list()) != len(candidates):
+                return False
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            with open(f"{path}.{os.getpid()}", "w") as file:
+                json.dump(key, file)
+            os.replace(f"{path}.{os.getpid()}", path)  # atomic: a concurrent reader sees all or nothing
+    except Exception:  # no compiler, another torch's internals: inductor's own probe decides, as without this
+        return False
+    config.cpp.vec_isa_ok = True
+    return True
+
+
+def _read_json(path: str) -> Any:
+    """The JSON in ``path``, or None where it is not JSON."""
+    try:
+        with open(path) as file:
+            return json.load(file)
+    except (OSError, ValueError):
+        return None
+
+
 class _Compiled:
     """``fn`` through ``torch.compile``, falling back to ``fn`` for good when the compiler fails (see
     :class:`CompiledRollout`); ``label`` names it in the warning."""
@@ -84,6 +151,10 @@ class _Compiled:
         ``cpp_wrapper`` (see :meth:`CompiledRollout.__call__`)."""
         if self.fallback_reason is not None:
             return self.fn(*args)
+        global _vec_isa_settled
+        if not _vec_isa_settled and any(isinstance(a, th.Tensor) and a.device.type == "cpu" for a in args):
+            _vec_isa_settled = True
+            settle_vec_isa()
         graphs, start = self._graphs["unique_graphs"], time.perf_counter()
         try:
             with self._options[cpp_wrapper]:

@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
+from torch.utils.flop_counter import FlopCounterMode
 
 from aif_core import (
     CompiledRollout,
@@ -243,6 +244,18 @@ DECISION_AGENTS = (
 )
 
 
+def decision_flops(policy: Any, obs: th.Tensor) -> int:
+    """FLOPs of the matmuls of one eager ``policy.plan(obs)``, as torch's ``FlopCounterMode`` counts them
+    from the shapes of every product the plan runs (2 per multiply-add; elementwise work is not counted)."""
+    rollout, policy.compiled_rollout = policy.compiled_rollout, None
+    try:
+        with FlopCounterMode(display=False) as counter:
+            policy.plan(obs)
+    finally:
+        policy.compiled_rollout = rollout
+    return int(counter.get_total_flops())
+
+
 def decision_times(
     algorithm: str, task: str, profile: str = "cpu", plans: int = 10, device: str = "cpu"
 ) -> dict[str, Any]:
@@ -253,11 +266,15 @@ def decision_times(
     ``compile_s`` is the first compiled plan's time less an eager plan's, compiled with inductor's caches
     off (as on a fresh machine), and ``break_even_plans`` the plans after which the compiled path has saved
     that time (None when it is not faster). ``warm_start_s`` is the first compiled plan of a fresh process
-    whose on-disk caches hold these shapes (a first fresh process fills them).
+    whose on-disk caches hold these shapes (a first fresh process fills them). ``flops`` counts the
+    matmuls of one plan (:func:`decision_flops`) and ``peak_flops`` is the fp32 matmul peak
+    (:func:`peak_matmul_flops`) measured on the same thread just before the timed plans, so that the share
+    of the peak a compiled plan reaches is a ratio of two numbers of this run.
     """
     policy, obs, env = benchmark_agent(algorithm, task, profile, device)
 
     plan_seconds(policy, obs)  # warm-up
+    flops = decision_flops(policy, obs)
     eager_first = plan_seconds(policy, obs)
     policy.compiled_rollout = CompiledRollout()
     # A cold compile, as on a fresh machine: dynamo's in-process cache (an earlier agent's graph of the same
@@ -265,6 +282,7 @@ def decision_times(
     th._dynamo.reset()
     with th._inductor.config.patch(force_disable_caches=True):
         first = plan_seconds(policy, obs)
+    peak = peak_matmul_flops(device=device)["flops"]
     eager, compiled, low = [], [], []
     for _ in range(plans):
         rollout, policy.compiled_rollout = policy.compiled_rollout, None
@@ -287,6 +305,9 @@ def decision_times(
         eager_ms=eager_ms,
         compiled_ms=compiled_ms,
         speedup=eager_ms / compiled_ms,
+        flops=flops,
+        peak_flops=peak,
+        compiled_peak_share=flops / (compiled_ms / 1e3) / peak,
         bfloat16_ms=bfloat16_ms,
         bfloat16_speedup=eager_ms / bfloat16_ms,
         compile_s=compile_s,

@@ -9,6 +9,10 @@ from benchmarks.harness.machine import describe_commit, describe_machine
 #: Targets: planner FLOP/s against the peak, planning share of an acting step.
 PEAK_TARGET, SHARE_TARGET = 0.70, 0.90
 
+#: Target of a compiled benchmark decision at the cpu profile's sizes: its matmuls' FLOP/s against the
+#: 1-thread fp32 peak.
+DECISION_PEAK_TARGET = 0.60
+
 
 def baseline_lines(decisions: dict[str, Any]) -> list[str]:
     """The report's lines on the decisions against a baseline checkout (none without one)."""
@@ -76,21 +80,32 @@ def markdown(result: dict[str, Any]) -> str:
         f"## Decisions at the cpu profile's sizes ({decisions['threads']} thread(s), median of "
         f"{decisions['agents'][0]['plans']} interleaved plans each)",
         "",
-        "| agent | task | eager ms / plan | compiled ms / plan | speedup | compile s (cold caches) | "
+        "| agent | task | GFLOP / plan | eager ms / plan | compiled ms / plan | speedup | compiled: share of "
+        f"the 1-thread fp32 peak (target >= {100 * DECISION_PEAK_TARGET:.0f}%) | compile s (cold caches) | "
         "pays off after | first plan of a fresh process, warm caches: s | bfloat16 matmuls, eager: ms / plan "
         "| speedup |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for d in decisions["agents"]:
         pays = f"{d['break_even_plans']} plans" if d["break_even_plans"] is not None else "never"
         if d["fallback_reason"]:
             pays += f" (fell back to eager: {d['fallback_reason']})"
-        lines.append(
-            f"| {d['algorithm']} | {d['task']} | {d['eager_ms']:.1f} | {d['compiled_ms']:.1f} | "
-            f"{d['speedup']:.2f} | {d['compile_s']:.1f} | {pays} | {_seconds(d.get('warm_start_s'))} | "
-            f"{d['bfloat16_ms']:.1f} | "
-            f"{d['bfloat16_speedup']:.2f} |"
+        share = (
+            f"{100 * d['compiled_peak_share']:.0f}% ({d['flops'] / d['compiled_ms'] / 1e6:.1f} of "
+            f"{d['peak_flops'] / 1e9:.1f} GFLOP/s)"
         )
+        lines.append(
+            f"| {d['algorithm']} | {d['task']} | {d['flops'] / 1e9:.2f} | {d['eager_ms']:.1f} | "
+            f"{d['compiled_ms']:.1f} | {d['speedup']:.2f} | {share} | {d['compile_s']:.1f} | {pays} | "
+            f"{_seconds(d.get('warm_start_s'))} | {d['bfloat16_ms']:.1f} | {d['bfloat16_speedup']:.2f} |"
+        )
+    lines += [
+        "",
+        "GFLOP / plan: the matmuls of one eager plan as torch's FlopCounterMode counts them from their "
+        "shapes (2 per multiply-add; elementwise work, sampling and the refits are overhead against it). "
+        "The share divides the compiled plan's FLOP/s by the 1-thread fp32 peak (th.mm of 2048^2) "
+        "measured just before that agent's timed plans.",
+    ]
     lines += baseline_lines(decisions)
     parts = result["decision_parts"]
     lines += [

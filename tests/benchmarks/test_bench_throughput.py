@@ -62,6 +62,26 @@ def one_thread(threads):
     threads(1)
 
 
+def test_a_decisions_flops_are_those_of_its_models_at_the_planners_sizes(one_thread) -> None:
+    from benchmarks.studies.agent_timing import benchmark_agent
+    from benchmarks.studies.throughput import decision_flops
+
+    policy, obs, env = benchmark_agent("aif", "half_cheetah_run", "test", "cpu")
+    env.close()
+    planner, ensemble = policy.planner, policy.ensemble
+    rows = planner.n_candidates * policy.n_particles  # member-mean particles, n_particles / E per member
+    # Per imagined step: each member's mean head on its own particles, every member (full head) on one
+    # probe row per candidate, and the reward model on every particle's (s, a, s').
+    step = (
+        ensemble.matmul_flops(rows // ensemble.n_members, mean_only=True)
+        + ensemble.matmul_flops(planner.n_candidates)
+        + policy.reward_model.matmul_flops(rows)
+    )
+    assert policy.objective.uses_members and policy.propagation == "mean"
+    assert decision_flops(policy, obs) == planner.n_iterations * planner.horizon * step
+    assert policy.compiled_rollout is None  # counted on the eager plan, the policy's rollout restored
+
+
 def test_decision_times_compare_eager_and_compiled_plans_of_a_benchmark_agent(one_thread) -> None:
     from benchmarks.studies.throughput import decision_times
 
@@ -70,6 +90,11 @@ def test_decision_times_compare_eager_and_compiled_plans_of_a_benchmark_agent(on
     assert result["eager_ms"] > 0 and result["compiled_ms"] > 0 and result["compile_s"] >= 0
     assert result["warm_start_s"] > 0  # a fresh process's first compiled plan answered
     assert result["speedup"] == result["eager_ms"] / result["compiled_ms"]
+    assert result["flops"] > 0 and result["peak_flops"] > 0
+    assert (
+        result["compiled_peak_share"]
+        == result["flops"] / (result["compiled_ms"] / 1e3) / result["peak_flops"]
+    )
     assert (
         result["bfloat16_ms"] > 0 and result["bfloat16_speedup"] == result["eager_ms"] / result["bfloat16_ms"]
     )

@@ -4,8 +4,10 @@ draws included, and a clean fallback."""
 from __future__ import annotations
 
 import copy
+import json
 import os
 import pickle
+import platform
 
 import pytest
 import torch as th
@@ -255,3 +257,53 @@ def test_compiled_reward_layers_add_the_bias_after_the_product(models):
     code = "\n".join(codes)
     assert "mm" in code  # the products are in the generated code: the check below looks at the right text
     assert "addmm" not in code
+
+
+@pytest.fixture
+def vec_isa_probe(monkeypatch, tmp_path):
+    """Inductor's vector-ISA setting as a fresh process has it (restored after), a cache folder of the
+    test's own, and a count of the probes of :func:`torch._inductor.cpu_vec_isa.valid_vec_isa_list`."""
+    from torch._inductor import config, cpu_vec_isa
+
+    if platform.machine() != "x86_64" or platform.system() != "Linux":
+        pytest.skip("the recorded probe applies to x86-64 Linux only")
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path))
+    probes = []
+    probe = cpu_vec_isa.valid_vec_isa_list
+
+    def counted() -> list:
+        probes.append(1)
+        return probe()
+
+    monkeypatch.setattr(cpu_vec_isa, "valid_vec_isa_list", counted)
+    with config.patch({"cpp.vec_isa_ok": None}):
+        yield config, probes, tmp_path / compiled_module.VEC_ISA_RECORD
+
+
+def test_a_vector_isa_probe_that_passed_is_recorded_and_skipped_by_later_processes(vec_isa_probe):
+    config, probes, record = vec_isa_probe
+    passed = compiled_module.settle_vec_isa()  # this machine's compiler builds every set, or not
+    assert probes == [1] and record.is_file() is passed and (config.cpp.vec_isa_ok is True) is passed
+    if not passed:
+        pytest.skip("this machine's compiler does not build every vector set its CPU reports")
+    config.cpp.vec_isa_ok = None  # a later process: same torch, compiler and CPU
+    assert compiled_module.settle_vec_isa() is True
+    assert probes == [1] and config.cpp.vec_isa_ok is True  # no second probe
+
+
+def test_a_stale_or_failed_vector_isa_probe_leaves_inductors_own(vec_isa_probe, monkeypatch):
+    from torch._inductor import cpu_vec_isa
+
+    config, probes, record = vec_isa_probe
+    record.write_text(json.dumps(dict(torch="0.0", compiler="cc", compiler_mtime=0.0, isas=["avx2"])))
+    monkeypatch.setattr(cpu_vec_isa, "valid_vec_isa_list", lambda: probes.append(1) or [])  # a set failed
+    assert compiled_module.settle_vec_isa() is False
+    assert probes == [1] and config.cpp.vec_isa_ok is None
+    assert json.loads(record.read_text())["torch"] == "0.0"  # nothing recorded over it
+
+
+def test_the_users_vector_isa_choice_stands(vec_isa_probe):
+    config, probes, record = vec_isa_probe
+    config.cpp.vec_isa_ok = False
+    assert compiled_module.settle_vec_isa() is False
+    assert probes == [] and not record.exists() and config.cpp.vec_isa_ok is False
