@@ -50,9 +50,10 @@ from aif_core.rollout import RolloutState, SequenceScores, member_fixed_rollout,
 CHUNK_BLOCKS = 30
 
 #: ``compile_rollout="auto"`` compiles when a run will make at least this many plans. At the cpu profile's
-#: sizes on one thread a compile with cold caches takes 15-60 s and saves 10-50 ms a plan, repaid after
-#: 1,200-2,400 plans; with inductor's on-disk caches warm the first compiled plan of a process takes 3-5 s,
-#: repaid after 100-400 plans (the throughput study's decision table). A thousand plans sit between the two:
+#: sizes on one thread a compile with cold caches takes 15-65 s and saves 10-40 ms a plan, repaid after
+#: 1,200-3,500 plans; with inductor's on-disk caches warm the first compiled plan of a process takes 3-6 s,
+#: repaid after 100-400 plans (the throughput study's decision table, on a 2-core machine running a second
+#: job). A thousand plans sit between the two:
 #: a machine's first compile of these shapes may cost some tens of seconds once, every later run gains.
 AUTO_COMPILE_PLANS = 1_000
 
