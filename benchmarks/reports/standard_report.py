@@ -108,6 +108,11 @@ def _duration(seconds: float) -> str:
     return f"{seconds / 3600:.2f} h" if seconds >= 3600 else f"{seconds / 60:.1f} min"
 
 
+def _spread(values: list[float], mean: str, std: str) -> str:
+    """``mean ± std`` over several seeds; one seed has no spread to show."""
+    return f"{mean} ± {std}" if len(values) > 1 else f"{mean} (one seed)"
+
+
 def _our_rows(jobs: list[JobRecords], reference: float | None) -> list[dict[str, str]]:
     by_algorithm: dict[str, list[JobRecords]] = defaultdict(list)
     for job in jobs:
@@ -125,7 +130,7 @@ def _our_rows(jobs: list[JobRecords], reference: float | None) -> list[dict[str,
                 "agent": f"{algorithm} (ours)",
                 f"budget, {UNIT}": f"{finished[0].start['budget_env_steps']:,}",
                 "seeds": ",".join(str(j.start["seed"]) for j in finished),
-                "return at budget: mean ± std": f"{mean:.1f} ± {std:.1f}",
+                "return at budget: mean ± std": _spread(returns, f"{mean:.1f}", f"{std:.1f}"),
                 "IQM [95% CI]": f"{iqm.estimate:.1f} [{iqm.low:.1f}, {iqm.high:.1f}] (n={iqm.n})",
                 **{
                     f"to {t:.0%} of {REFERENCE_AGENT}, {UNIT}": (
@@ -135,7 +140,9 @@ def _our_rows(jobs: list[JobRecords], reference: float | None) -> list[dict[str,
                     )
                     for t in THRESHOLDS
                 },
-                "wall time per job": f"{_duration(float(np.mean(walls)))} ± {_duration(mean_std(walls)[1])}",
+                "wall time per job": _spread(
+                    walls, _duration(float(np.mean(walls))), _duration(mean_std(walls)[1])
+                ),
                 "decisions/s": f"{np.mean([decisions_per_second(j) for j in finished]):.1f}",
                 "source": "this report's jobs",
             }
@@ -253,6 +260,8 @@ def plot_curves(
         ax.axis("off")
     agents = list(dict.fromkeys(a.agent for a in anchors))
     marker = {agent: "os^Dv<>ph"[k % 9] for k, agent in enumerate(agents)}  # one marker per agent
+    ours = sorted({j.start["algorithm"] for task_jobs in by_task.values() for j in task_jobs})
+    color = {algorithm: f"C{k % 10}" for k, algorithm in enumerate(ours)}  # one colour per agent, every panel
     for ax, task in zip(axes.flat, tasks):
         jobs = [j for j in by_task[task] if j.evals]
         budget = PROFILES[profile].settings(task, "standard").env_steps
@@ -267,8 +276,9 @@ def plot_curves(
             n = min(len(j.evals) for j in algo_jobs)  # points every seed has reached
             x = eval_curve(algo_jobs[0])[0][:n]
             y = np.stack([eval_curve(j)[1][:n] for j in algo_jobs])
+            seeds = f"{len(algo_jobs)} seed{'s' if len(algo_jobs) > 1 else ''}{state}"
             (line,) = ax.plot(
-                x, y.mean(0), "-o", ms=3, lw=1.5, label=f"{algorithm} eval ({len(algo_jobs)} seeds{state})"
+                x, y.mean(0), "-o", ms=3, lw=1.5, color=color[algorithm], label=f"{algorithm} eval ({seeds})"
             )
             ax.fill_between(x, y.min(0), y.max(0), color=line.get_color(), alpha=0.2, lw=0)
             for j in algo_jobs:

@@ -89,8 +89,10 @@ def test_report_puts_every_agent_beside_the_anchors_and_outside_their_statistics
         path = Job("standard", "cup_catch", algorithm, 0, "test").path(cup_catch_results)
         last = [json.loads(line) for line in path.read_text().splitlines()][-2]
         assert last["type"] == "eval"
-        # The return at the budget is the last evaluation's mean over its episodes, over our one seed.
-        assert f"| {np.mean(last['returns']):.1f} ± 0.0 |" in rows[f"{algorithm} (ours)"]
+        # The return at the budget is the last evaluation's mean over its episodes, over our one seed,
+        # which has no spread to show.
+        assert f"| {np.mean(last['returns']):.1f} (one seed) |" in rows[f"{algorithm} (ours)"]
+        assert "±" not in rows[f"{algorithm} (ours)"]
         assert "(n=1)" in rows[f"{algorithm} (ours)"]
     assert "TD-MPC2 (published)" in rows and "| 981 |" in rows["TD-MPC2 (published)"]
     assert UNIT in text
