@@ -95,7 +95,8 @@ def settle_vec_isa() -> bool:
         candidates = [
             isa for isa in cpu_vec_isa.supported_vec_isa_list if all(f in cpu_flags for f in str(isa).split())
         ]
-        compiler = os.path.realpath(shutil.which(get_cpp_compiler()) or get_cpp_compiler())
+        compiler = get_cpp_compiler()  # a name on the path or a path
+        compiler = os.path.realpath(shutil.which(compiler) or compiler)
         key = dict(
             torch=th.__version__,
             compiler=compiler,
