@@ -120,7 +120,12 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
             "SAC with rl-zoo's tuned values for the task's env (MountainCarContinuous-v0, HalfCheetah)",
             build_sac,
         ),
-        AlgorithmSpec("chi", "chi", "sb3_aif.CHI, control as hybrid inference (thesis §6.2)", build_chi),
+        AlgorithmSpec(
+            "chi",
+            "chi",
+            "sb3_aif.CHI, control as hybrid inference (thesis §6.2), with the mixture proposal (its default)",
+            build_chi,
+        ),
         AlgorithmSpec(
             "chi-es",
             "chi_es",

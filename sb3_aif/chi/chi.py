@@ -229,7 +229,7 @@ class CHI(PlannedActing, SAC):
         std_tol: float | None = None,
         relative_beta: float = 1.0,
         keep_elites: float = 0.0,
-        proposal: str = "amortised",
+        proposal: str = "mixture",
         proposal_share: float = 0.5,
         propagation: str = "mean",
         terminal_value: bool = False,

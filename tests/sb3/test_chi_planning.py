@@ -103,12 +103,25 @@ def test_prior_is_the_actor_rolled_through_the_model():
 
 
 def test_confident_prior_that_the_model_agrees_with_is_kept():
-    policy = linear_policy(target=(0.5, -0.3), log_std=-4.0)
+    # Fig. 6.9: the amortised proposal alone (Algorithm 3) keeps a prior that the scores agree with.
+    policy = linear_policy(target=(0.5, -0.3), log_std=-4.0, proposal="amortised")
     states = th.zeros(1, 2)
     action = policy.plan(states, deterministic=True)
     prior_mean, _ = policy.amortised_prior(states)
     th.testing.assert_close(action, prior_mean[:, 0], atol=5e-3, rtol=0)
     assert policy.last_plan["kl_init_final"] < 5.0
+
+
+def test_mixture_stays_near_a_prior_that_the_model_agrees_with():
+    # Half the first candidates come from N(0, 1) at an episode's start. Those near the target score as
+    # well as the prior's and pull the plan a little; the far ones get little weight, so the plan stays far
+    # nearer the prior than the broad start.
+    policy = linear_policy(target=(0.5, -0.3), log_std=-4.0, proposal="mixture")
+    states = th.zeros(1, 2)
+    action = policy.plan(states, deterministic=True)
+    prior_mean, _ = policy.amortised_prior(states)
+    distance_between_starts = th.linalg.norm(prior_mean[:, 0]).item()
+    assert th.linalg.norm(action - prior_mean[:, 0]).item() < 0.05 * distance_between_starts
 
 
 def test_wrong_prior_is_corrected():
