@@ -15,7 +15,8 @@ random operators); compiling costs tens of seconds once per shape, so it pays of
 only a run that will plan at least :data:`AUTO_COMPILE_PLANS` times.
 
 Inductor keeps what it compiled on disk (its FX-graph and kernel caches), so a later process with the same
-shapes loads the kernels instead of generating them and pays only for tracing. Its cache lives in
+shapes loads the kernels instead of generating them; on CPU each graph is also kept whole, traced and
+compiled (:mod:`aif_core.precompiled`), so that a later process skips the tracing too. Its cache lives in
 ``$TORCHINDUCTOR_CACHE_DIR`` where that is set, else in :func:`default_cache_dir`, under the user's cache
 folder, which outlives a reboot (inductor's own default is the temporary folder). Before its first CPU
 kernel, every process also probes which vector instruction sets the C++ compiler can build and load, one
@@ -32,11 +33,14 @@ import platform
 import shutil
 import time
 import warnings
+import weakref
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import torch as th
 
+from aif_core import precompiled
 from aif_core.cpu_blocks import one_step_block, step_blocks
 from aif_core.ensemble import GaussianEnsemble
 from aif_core.objectives import Objective
@@ -131,14 +135,24 @@ class _Compiled:
     :class:`CompiledRollout`); ``label`` names it in the warning."""
 
     def __init__(
-        self, fn: Callable[..., Any], label: str, backend: str | Callable[..., Any], mode: str | None
+        self,
+        fn: Callable[..., Any],
+        label: str,
+        backend: str | Callable[..., Any],
+        mode: str | None,
+        precompiled: bool,
     ) -> None:
         self.fn = fn
         self.label = label
         self.fallback_reason: str | None = None
-        #: Wall time of the calls that compiled a graph (each also ran it once), in seconds.
+        #: Wall time of the calls that compiled or loaded a graph (each also ran it once), in seconds.
         self.compile_seconds = 0.0
+        #: Graphs loaded from :mod:`aif_core.precompiled`'s files by this object.
+        self.precompiled_loads = 0
+        self.backend, self.mode, self.precompiled = backend, mode, precompiled
         self._compiled = th.compile(fn, backend=backend, mode=mode, dynamic=False)
+        self._graph_files: dict[Path, Callable[..., Any] | None] = {}  # None: this graph has no file
+        self._chosen: dict[tuple[Any, ...], tuple[tuple[Any, ...], Path | None]] = {}  # see _call_graph_file
         from torch._dynamo.utils import counters  # loaded by th.compile already
         from torch._inductor import config  # loaded by th.compile's first call anyway; only then, here
 
@@ -157,11 +171,13 @@ class _Compiled:
         if not _vec_isa_settled and any(isinstance(a, th.Tensor) and a.device.type == "cpu" for a in args):
             _vec_isa_settled = True
             settle_vec_isa()
-        graphs, start = self._graphs["unique_graphs"], time.perf_counter()
+        graphs, start, seconds = self._graphs["unique_graphs"], time.perf_counter(), self.compile_seconds
         try:
             with self._options[cpp_wrapper]:
-                result = self._compiled(*args)
-            if self._graphs["unique_graphs"] > graphs:
+                result = self._call_graph_file(args, cpp_wrapper)  # counts its own compile time
+                if result is None:
+                    result = self._compiled(*args)
+            if self._graphs["unique_graphs"] > graphs and self.compile_seconds == seconds:
                 self.compile_seconds += time.perf_counter() - start
             return result
         except Exception as exc:  # compiler or input? The eager form on the same inputs decides
@@ -174,6 +190,80 @@ class _Compiled:
                 stacklevel=3,
             )
             return result
+
+    def _call_graph_file(self, args: tuple[Any, ...], cpp_wrapper: bool) -> Any:
+        """``fn(*args)`` through the graph kept on disk for these arguments (:mod:`aif_core.precompiled`),
+        compiled and written on the first call where there is none; None where this call has no file (not
+        on CPU, an argument that cannot be described, code that is not one graph, a guard that fails): the
+        plain compiled path then runs it."""
+        if not self.precompiled or not any(isinstance(a, th.Tensor) and a.device.type == "cpu" for a in args):
+            return None
+        # Describing the arguments takes about half a millisecond; the same objects with the same tensor
+        # shapes and constants are described once, and their file's graph then checks its own guards.
+        fast_key = (cpp_wrapper, th.is_grad_enabled(), *map(_argument_key, args))
+        chosen = self._chosen.get(fast_key)
+        if chosen is None or any(ref() is not arg for ref, arg in zip(chosen[0], args) if ref is not None):
+            try:
+                options = dict(cpp_wrapper=cpp_wrapper, backend=str(self.backend), mode=self.mode)
+                path = precompiled.precompiled_path(self.fn, args, options)
+            except precompiled.Undescribable:
+                path = None
+            if path is not None and path not in self._graph_files:
+                start = time.perf_counter()
+                self._graph_files[path] = self._open_graph_file(path, args)
+                self.compile_seconds += time.perf_counter() - start
+            chosen = (tuple(map(_weak, args)), path)
+            self._chosen[fast_key] = chosen
+        path = chosen[1]
+        graph = None if path is None else self._graph_files[path]
+        if graph is None:
+            return None
+        try:
+            return graph(*args)
+        except Exception:  # a guard that the file kept failed: the plain path guards on everything
+            self._graph_files[path] = None
+            return None
+
+    def _open_graph_file(self, path: Path, args: tuple[Any, ...]) -> Callable[..., Any] | None:
+        """The graph in ``path``, or one compiled now and written there; None where the code does not
+        compile as one graph (a marker file then spares later processes the attempt)."""
+        refused = path.with_suffix(".refused")
+        if refused.exists():
+            return None
+        if path.exists():
+            try:
+                graph = precompiled.load(path, self.fn)
+                self.precompiled_loads += 1
+                return graph
+            except Exception:  # written by another torch or cut short: compile it again below
+                pass
+        try:
+            return precompiled.compile_and_save(self.fn, args, path, self.backend, self.mode)
+        except Exception as exc:
+            refused.parent.mkdir(parents=True, exist_ok=True)
+            refused.write_text(f"{type(exc).__name__}: {' '.join(str(exc).split())[:300]}\n")
+            return None
+
+
+def _argument_key(value: Any) -> Any:
+    """What tells apart the calls of :meth:`_Compiled._call_graph_file` cheaply: a tensor's metadata, a
+    constant's value, another object's identity."""
+    if isinstance(value, th.Tensor):
+        return (tuple(value.shape), value.stride(), value.dtype, value.device, value.requires_grad)
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return (type(value), value)
+    return id(value)
+
+
+def _weak(value: Any) -> Callable[[], Any] | None:
+    """A weak reference to an object identified by :func:`_argument_key`'s ``id`` (so that a new object
+    at a freed address is not taken for it), None for a tensor or a constant."""
+    if isinstance(value, th.Tensor) or value is None or isinstance(value, (bool, int, float, str)):
+        return None
+    try:
+        return weakref.ref(value)
+    except TypeError:  # not weakly referable: keep it alive, so its address stays its own
+        return lambda: value
 
 
 class CompiledRollout:
@@ -194,21 +284,37 @@ class CompiledRollout:
         generating code, for debugging).
     :param mode: ``torch.compile``'s mode (None: its default; ``"max-autotune-no-cudagraphs"`` searches
         kernels longer).
+    :param precompiled: on CPU, keep each graph on disk as a whole, traced and compiled, so that a later
+        process loads it instead of tracing the code again (:mod:`aif_core.precompiled`; only with a backend
+        named by a string). Calls whose arguments it cannot describe, or whose code does not compile as one
+        graph, take the plain compiled path.
     """
 
-    def __init__(self, backend: str | Callable[..., Any] = "inductor", mode: str | None = None) -> None:
+    def __init__(
+        self,
+        backend: str | Callable[..., Any] = "inductor",
+        mode: str | None = None,
+        precompiled: bool = True,
+    ) -> None:
         os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", default_cache_dir())
         self.backend = backend
         self.mode = mode
-        self._rollout = _Compiled(member_fixed_rollout, "imagined rollout", backend, mode)
-        self._steps = _Compiled(member_fixed_steps, "imagined rollout", backend, mode)
-        self._prior = _Compiled(amortised_prior, "amortised prior", backend, mode)
+        self.precompiled = precompiled
+        precompiled = precompiled and isinstance(backend, str)
+        self._rollout = _Compiled(member_fixed_rollout, "imagined rollout", backend, mode, precompiled)
+        self._steps = _Compiled(member_fixed_steps, "imagined rollout", backend, mode, precompiled)
+        self._prior = _Compiled(amortised_prior, "amortised prior", backend, mode, precompiled)
 
     @property
     def fallback_reason(self) -> str | None:
         """Why the rollout or the prior runs eagerly after a failed compilation, or None while both run
         compiled."""
         return self._rollout.fallback_reason or self._steps.fallback_reason or self._prior.fallback_reason
+
+    @property
+    def precompiled_loads(self) -> int:
+        """Graphs this object loaded from the files of earlier processes instead of tracing them."""
+        return self._rollout.precompiled_loads + self._steps.precompiled_loads + self._prior.precompiled_loads
 
     @property
     def compile_seconds(self) -> float:
@@ -280,7 +386,7 @@ class CompiledRollout:
             )
         return cls()
 
-    def __reduce__(self) -> tuple[type[CompiledRollout], tuple[Any, str | None]]:
+    def __reduce__(self) -> tuple[type[CompiledRollout], tuple[Any, str | None, bool]]:
         # A compiled function neither pickles nor deep-copies: a copy (save/load, TorchRL collectors)
         # compiles afresh on its first call.
-        return CompiledRollout, (self.backend, self.mode)
+        return CompiledRollout, (self.backend, self.mode, self.precompiled)
