@@ -20,7 +20,7 @@ compiled (:mod:`aif_core.precompiled`), so that a later process skips the tracin
 ``$TORCHINDUCTOR_CACHE_DIR`` where that is set, else in :func:`default_cache_dir`, under the user's cache
 folder, which outlives a reboot (inductor's own default is the temporary folder). Before its first CPU
 kernel, every process also probes which vector instruction sets the C++ compiler can build and load, one
-child Python per set (about 1.5 s on a 2-core machine, a third of a warm start); :func:`settle_vec_isa`
+child Python per set (about 1.5 s on a 2-core machine, more than a warm start); :func:`settle_vec_isa`
 records a probe that passed every set in that folder, so that later processes of the same torch, compiler
 and CPU skip it.
 """
@@ -55,9 +55,10 @@ CHUNK_BLOCKS = 30
 
 #: ``compile_rollout="auto"`` compiles when a run will make at least this many plans. At the cpu profile's
 #: sizes on one thread a compile with cold caches takes 15-65 s and saves 10-40 ms a plan, repaid after
-#: 1,200-3,500 plans; with inductor's on-disk caches warm the first compiled plan of a process takes 3-6 s,
-#: repaid after 100-400 plans (the throughput study's decision table, on a 2-core machine running a second
-#: job). A thousand plans sit between the two:
+#: 1,200-3,500 plans; where the graph is on disk (inductor's caches and :mod:`aif_core.precompiled`'s files)
+#: the first compiled plan of a process takes 1-8 s, repaid after tens to a few hundred plans (the
+#: throughput study's decision table, on a 2-core machine running a second job). A thousand plans sit
+#: between the two:
 #: a machine's first compile of these shapes may cost some tens of seconds once, every later run gains.
 AUTO_COMPILE_PLANS = 1_000
 

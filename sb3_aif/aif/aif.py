@@ -95,9 +95,9 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         once compiled. True: always; False: never; "auto": from the first ``learn`` by whose end the model
         will have planned :data:`aif_core.compiled.AUTO_COMPILE_PLANS` times (about the plans that repay a
         compile with cold caches at the cpu profile's sizes; never for the mixture, which has no compiled
-        form). Compiling takes 15-65 s at the first plan, 3-6 s where inductor's on-disk cache holds these
-        shapes (the docs' performance guide has the measurements and the cache's place). Falls back to the
-        eager rollout, with a warning, where compilation is unavailable.
+        form). Compiling takes 15-65 s at the first plan; a later process loads the compiled graph from
+        disk in about a second (the docs' performance guide has the measurements and the cache's place).
+        Falls back to the eager rollout, with a warning, where compilation is unavailable.
     :param matmul_dtype: ``"bfloat16"`` or ``"float16"``: the planner's matmuls (ensemble and learned
         reward model) in that precision, states and scores in float32 (:mod:`aif_core.precision`); several
         times faster on GPUs and on CPUs with AMX at the thesis' model sizes, slower where the matmuls are

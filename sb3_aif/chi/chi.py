@@ -160,8 +160,9 @@ class CHI(PlannedActing, SAC):
         compiled. True: always; False: never; "auto": from the first ``learn`` by whose end the model will
         have planned :data:`aif_core.compiled.AUTO_COMPILE_PLANS` times (about the plans that repay a compile
         with cold caches at the cpu profile's sizes; never for the mixture, which has no compiled form).
-        Compiling takes 15-65 s at the first plan, 3-6 s where inductor's on-disk cache holds these shapes
-        (the docs' performance guide has the measurements and the cache's place). Each falls back to its eager
+        Compiling takes 15-65 s at the first plan; a later process loads the rollout's graph from disk and
+        traces only the prior's, 5-8 s (the docs' performance guide has the measurements and the cache's
+        place). Each falls back to its eager
         form, with a warning, where compilation is unavailable.
     :param matmul_dtype: ``"bfloat16"`` or ``"float16"``: the planner's matmuls in that precision, as for
         :class:`sb3_aif.AIF` (the ensemble and the learned reward model; SAC's networks stay float32). None:
