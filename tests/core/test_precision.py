@@ -107,4 +107,5 @@ def test_a_compiled_rollout_keeps_its_float32_graph_after_a_bfloat16_plan(traine
             score_sequences(ensemble, reward, Objective("feef", preferred_reward=None), states, actions, 4,
                             None, "mean", rollout=rollout, matmul_dtype=dtype)  # fmt: skip
     assert rollout.fallback_reason is None
-    assert counters["stats"]["unique_graphs"] == 2  # one per dtype, each compiled once
+    # One graph per dtype, each traced or loaded from an earlier run's file (aif_core.precompiled) once.
+    assert counters["stats"]["unique_graphs"] + rollout.precompiled_loads == 2

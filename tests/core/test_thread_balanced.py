@@ -173,5 +173,6 @@ def test_a_compiled_rollout_does_not_recompile_for_each_plans_split_weights(thre
             score_sequences(ensemble, reward, Objective("feef", preferred_reward=None), states, actions, 10,
                             None, "mean", rollout=rollout)  # fmt: skip
     assert rollout.fallback_reason is None
-    assert counters["stats"]["unique_graphs"] == 1
+    # One graph, traced here or loaded from an earlier run's file (aif_core.precompiled), for all three.
+    assert counters["stats"]["unique_graphs"] + rollout.precompiled_loads == 1
     assert cpu_block_rows(ensemble) == cpu_block_rows(_ensemble())  # the ensemble's split is undone
