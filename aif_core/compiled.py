@@ -172,13 +172,13 @@ class _Compiled:
         if not _vec_isa_settled and any(isinstance(a, th.Tensor) and a.device.type == "cpu" for a in args):
             _vec_isa_settled = True
             settle_vec_isa()
-        graphs, start, seconds = self._graphs["unique_graphs"], time.perf_counter(), self.compile_seconds
+        graphs, loads, start = self._graphs["unique_graphs"], self.precompiled_loads, time.perf_counter()
         try:
             with self._options[cpp_wrapper]:
-                result = self._call_graph_file(args, cpp_wrapper)  # counts its own compile time
+                result = self._call_graph_file(args, cpp_wrapper)
                 if result is None:
                     result = self._compiled(*args)
-            if self._graphs["unique_graphs"] > graphs and self.compile_seconds == seconds:
+            if self._graphs["unique_graphs"] > graphs or self.precompiled_loads > loads:
                 self.compile_seconds += time.perf_counter() - start
             return result
         except Exception as exc:  # compiler or input? The eager form on the same inputs decides
@@ -197,22 +197,23 @@ class _Compiled:
         compiled and written on the first call where there is none; None where this call has no file (not
         on CPU, an argument that cannot be described, code that is not one graph, a guard that fails): the
         plain compiled path then runs it."""
-        if not self.precompiled or not any(isinstance(a, th.Tensor) and a.device.type == "cpu" for a in args):
+        if not self.precompiled:
             return None
         # Describing the arguments takes about half a millisecond; the same objects with the same tensor
-        # shapes and constants are described once, and their file's graph then checks its own guards.
+        # metadata (devices included) and constants are described once, and their file's graph then checks
+        # its own guards.
         fast_key = (cpp_wrapper, th.is_grad_enabled(), *map(_argument_key, args))
         chosen = self._chosen.get(fast_key)
         if chosen is None or any(ref() is not arg for ref, arg in zip(chosen[0], args) if ref is not None):
-            try:
-                options = dict(cpp_wrapper=cpp_wrapper, backend=str(self.backend), mode=self.mode)
-                path = precompiled.precompiled_path(self.fn, args, options)
-            except precompiled.Undescribable:
-                path = None
+            path = None
+            if any(isinstance(a, th.Tensor) and a.device.type == "cpu" for a in args):
+                try:
+                    options = dict(cpp_wrapper=cpp_wrapper, backend=str(self.backend), mode=self.mode)
+                    path = precompiled.precompiled_path(self.fn, args, options)
+                except precompiled.Undescribable:
+                    pass
             if path is not None and path not in self._graph_files:
-                start = time.perf_counter()
                 self._graph_files[path] = self._open_graph_file(path, args)
-                self.compile_seconds += time.perf_counter() - start
             chosen = (tuple(map(_weak, args)), path)
             self._chosen[fast_key] = chosen
         path = chosen[1]

@@ -72,7 +72,7 @@ def describe(value: Any) -> Any:
         fields = tuple((f.name, describe(getattr(value, f.name))) for f in dataclasses.fields(value))
         return ("dataclass", _qualname(type(value)), fields)
     if isinstance(value, (types.FunctionType, types.BuiltinFunctionType)):
-        if value.__closure__ if isinstance(value, types.FunctionType) else False:
+        if getattr(value, "__closure__", None):
             raise Undescribable(f"a closure ({_qualname(value)}) may hold anything")
         if "<" in value.__qualname__:  # a lambda or a function defined inside another
             raise Undescribable(f"a local function ({_qualname(value)}) has no stable name")
