@@ -30,6 +30,13 @@ def check_positive(name: str, value: object) -> float:
     return float(value)
 
 
+def check_nonnegative(name: str, value: object) -> float:
+    """``value`` as a float, or ``ValueError`` unless it is a finite number >= 0."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0 <= value < math.inf:
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+    return float(value)
+
+
 def check_fraction(name: str, value: object) -> float:
     """``value`` as a float, or ``ValueError`` unless it is a number in [0, 1)."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0 <= value < 1:

@@ -16,7 +16,8 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule, TrainFrequencyUnit
 
 from aif_core import Objective, RewardFn
-from aif_core.validation import check_int
+from aif_core.distillation import plan_distillation_loss
+from aif_core.validation import check_int, check_nonnegative
 from sb3_aif.chi.policies import PLANNER_ARGUMENTS, CHIPolicy, MlpPolicy
 from sb3_aif.common.acting import PlannedActing
 from sb3_aif.common.construction import (
@@ -173,6 +174,13 @@ class CHI(PlannedActing, SAC):
         ensemble still on the whole buffer), or None: all. Where the reward function changes but the
         observation does not say so (the point mass whose goal moves), the rows from before the change
         contradict those after it; outside the window they no longer count.
+    :param distill_weight: w >= 0: SAC's actor loss also regresses the actor's mean action toward the
+        actions the planner executed, w x mean|Q| x mean (mu(s) - a)^2 on a batch of the planned rows of the
+        replay buffer (:func:`aif_core.distillation.plan_distillation_loss`; the amortised half learning
+        to shortcut the iterative one, as hybrid predictive coding's bottom-up predictions do, thesis §6.1).
+        Added to SAC's own actor loss in the same optimiser step, so SAC's update is otherwise unchanged;
+        the rows of the random warm-up are left out, action noise is part of the target. 0: SAC's actor
+        learns from rewards alone (the thesis' CHI).
     :param reward_fn: a known reward ``fn(s, a, s_next) -> r`` on torch tensors in place of the learned
         reward model, or None.
     :param _init_setup_model: build the networks at construction (SB3 convention).
@@ -247,6 +255,7 @@ class CHI(PlannedActing, SAC):
         model_train_freq: int | tuple[int, str] = (1, "episode"),
         reward_fn: RewardFn | None = None,
         reward_window: int | None = None,
+        distill_weight: float = 0.0,
         _init_setup_model: bool = True,
     ) -> None:
         given = locals()
@@ -314,6 +323,11 @@ class CHI(PlannedActing, SAC):
         if reward_window is not None:
             check_int("reward_window", reward_window)
         self.reward_window = reward_window
+        self.distill_weight = check_nonnegative("distill_weight", distill_weight)
+        # The replay buffer's first row of planned actions (None until the first model fit), and whether
+        # SAC's actor step now adds the distillation term (only inside train).
+        self._planned_rows_from: int | None = None
+        self._distilling = False
         self.model_train_freq = check_train_freq("model_train_freq", model_train_freq)
         # Step and episode counts at the last model fit, for model_train_freq.
         self._model_fit_timestep = 0
@@ -326,6 +340,30 @@ class CHI(PlannedActing, SAC):
             {name: getattr(self, name) for name in PLANNER_ARGUMENTS}, objective=self.objective_config
         )
         super()._setup_model()
+        # The distillation term joins SAC's actor loss in its optimiser step: its gradient is added to the
+        # one SAC's loss left, just before the step (SAC's train is run unchanged).
+        self.actor.optimizer.register_step_pre_hook(self._add_distillation_gradient)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_distilling"]
+
+    def _add_distillation_gradient(self, *_: Any) -> None:
+        if not self._distilling:
+            return
+        buffer = self.replay_buffer
+        assert buffer is not None and self._planned_rows_from is not None
+        if buffer.full:
+            batch = buffer.sample(self.batch_size, env=self._vec_normalize_env)
+        else:
+            rows = np.random.randint(self._planned_rows_from, buffer.pos, size=self.batch_size)
+            batch = buffer._get_samples(rows, env=self._vec_normalize_env)
+        with th.no_grad():
+            q_values = self.policy.value(batch.observations)
+        loss = plan_distillation_loss(
+            self.actor(batch.observations, deterministic=True), batch.actions, q_values, self.distill_weight
+        )
+        loss.backward()
+        self._distill_losses.append(loss.item())
 
     @property
     def n_model_fits(self) -> int:
@@ -381,6 +419,9 @@ class CHI(PlannedActing, SAC):
         lr = self.model_learning_rate
         lr = lr(self._current_progress_remaining) if callable(lr) else lr
         self._fit_world_models(self.model_batch_size, lr)
+        if self.n_model_fits == 0 and self.replay_buffer is not None:
+            # Actions are planned from the next step on.
+            self._planned_rows_from = self.replay_buffer.pos
         self.policy.n_model_fits += 1
         self._model_fit_timestep, self._model_fit_episode = self.num_timesteps, self._episode_num
         self.logger.record("train/n_model_fits", self.n_model_fits)
@@ -389,8 +430,22 @@ class CHI(PlannedActing, SAC):
         self.policy.reset_plans(th.as_tensor(dones, dtype=th.bool))
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
-        """SAC's gradient updates (unchanged), then a model fit when ``model_train_freq`` has elapsed."""
-        super().train(gradient_steps, batch_size)
+        """SAC's gradient updates (with ``distill_weight``, plus the distillation term in the actor's), then
+        a model fit when ``model_train_freq`` has elapsed."""
+        buffer = self.replay_buffer
+        planned_rows = (
+            buffer is not None
+            and self._planned_rows_from is not None
+            and (buffer.full or buffer.pos > self._planned_rows_from)
+        )
+        self._distilling = self.distill_weight > 0 and planned_rows
+        self._distill_losses: list[float] = []
+        try:
+            super().train(gradient_steps, batch_size)
+        finally:
+            self._distilling = False
+        if self._distill_losses:
+            self.logger.record("train/distill_loss", float(np.mean(self._distill_losses)))
         if self._model_fit_due():
             self.fit_models()
 

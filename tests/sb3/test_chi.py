@@ -304,3 +304,53 @@ def test_memory_efficient_buffer_rows():
     obs = th.as_tensor(buffer.observations[:101, 0])
     kept = th.as_tensor(buffer.dones[:100, 0] == 0)
     th.testing.assert_close(next_states, obs[1:][kept])
+
+
+def planned_action_error(model: CHI) -> float:
+    """Mean squared distance of the actor's mean action from the planned actions of the replay buffer."""
+    buffer = model.replay_buffer
+    rows = slice(model._planned_rows_from, buffer.pos)
+    obs = th.as_tensor(buffer.observations[rows, 0], dtype=th.float32)
+    with th.no_grad():
+        actor = model.actor(obs, deterministic=True).numpy()
+    return float(np.mean((actor - buffer.actions[rows, 0]) ** 2))
+
+
+def test_distillation_pulls_the_actor_to_the_planned_actions(tmp_path):
+    plain = small_chi(seed=0)
+    plain.learn(300)
+    distilled = small_chi(seed=0, distill_weight=5.0)
+    distilled.set_logger(configure(str(tmp_path), ["csv"]))
+    distilled.learn(300)
+    # Planning starts after the first fit, at the end of the random warm-up: those rows are not targets.
+    assert plain._planned_rows_from == distilled._planned_rows_from == SMALL["learning_starts"] + 1
+    assert planned_action_error(distilled) < 0.5 * planned_action_error(plain)
+    with open(tmp_path / "progress.csv") as f:
+        logged = [row["train/distill_loss"] for row in csv.DictReader(f)]
+    assert any(value not in ("", "0.0") for value in logged)
+    assert "train/distill_loss" not in plain.logger.name_to_value
+
+
+def test_distillation_survives_save_and_load(tmp_path):
+    model = small_chi(seed=0, distill_weight=1.0)
+    model.learn(100)
+    model.save(tmp_path / "chi")
+    loaded = CHI.load(tmp_path / "chi", env=pendulum())
+    assert loaded.distill_weight == 1.0 and loaded._planned_rows_from == model._planned_rows_from
+    loaded.load_replay_buffer(_save_buffer(model, tmp_path))
+    before = planned_action_error(loaded)
+    loaded.learn(200, reset_num_timesteps=False)
+    # The loaded model's optimiser carries the hook: the actor still moves toward the plans.
+    assert loaded._distill_losses and planned_action_error(loaded) < before
+
+
+def _save_buffer(model: CHI, tmp_path) -> str:
+    path = str(tmp_path / "buffer")
+    model.save_replay_buffer(path)
+    return path
+
+
+@pytest.mark.parametrize("weight", [-1.0, float("nan"), "0.5"])
+def test_bad_distill_weight_raises(weight):
+    with pytest.raises(ValueError, match="distill_weight"):
+        small_chi(distill_weight=weight)
