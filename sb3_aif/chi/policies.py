@@ -18,7 +18,7 @@ from gymnasium import spaces
 from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
-from stable_baselines3.sac.policies import SACPolicy
+from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN, Actor, SACPolicy
 from torch import nn
 
 from aif_core import Objective, PlanResult, RewardFn, SequencePlanner
@@ -58,6 +58,31 @@ PLANNER_ARGUMENTS = (
     "matmul_dtype",
     "reward_fn",
 )
+
+
+class ActorMoments(nn.Module):
+    """The pre-squash mean and std of SAC's actor without gSDE, on flat states: the actor's own layers, in a
+    module that holds nothing else.
+
+    SB3's ``Actor`` also holds its optimiser, its observation space and its distribution object, none of
+    which :func:`aif_core.precompiled.describe` can spell out, so a prior rolled with the actor itself is
+    traced in every process. This module gives the same numbers (a test checks them against
+    :meth:`CHIPolicy.policy_moments`), and its compiled prior is kept on disk like the planner's rollout.
+
+    :param actor: SAC's actor, with ``use_sde=False`` and a flattening features extractor; its layers are
+        shared, not copied, so the module follows every update.
+    """
+
+    def __init__(self, actor: Actor) -> None:
+        super().__init__()
+        if actor.use_sde or type(actor.features_extractor) is not FlattenExtractor:
+            raise ValueError("ActorMoments reads an actor without gSDE whose features are the flat state")
+        self.latent_pi, self.mu, self.log_std = actor.latent_pi, actor.mu, actor.log_std
+
+    def forward(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """(B, S) float states -> (B, A) mean and std, as ``Actor.get_action_dist_params`` computes them."""
+        latent = self.latent_pi(states)
+        return self.mu(latent), self.log_std(latent).clamp(LOG_STD_MIN, LOG_STD_MAX).exp()
 
 
 class CHIPolicy(ModelScoring, SACPolicy):
@@ -263,6 +288,13 @@ class CHIPolicy(ModelScoring, SACPolicy):
             relative_beta=relative_beta,
             keep_elites=keep_elites,
         )
+        # What the prior rolls through the model: the actor's layers alone where they say everything (kept in
+        # a tuple, so that they are not registered twice in the state dict), else the actor's own method.
+        self._prior_policy = (
+            (ActorMoments(self.actor),)
+            if not use_sde and type(self.actor.features_extractor) is FlattenExtractor
+            else (self.policy_moments,)
+        )
         #: Model fits so far: predict plans only once the models were fitted. Not a buffer: SB3 treats every
         #: state-dict tensor as a float weight (its tests perturb them with rand_like), so the count is saved
         #: beside the weights, by :meth:`save` here and as a torch variable by ``CHI.save``.
@@ -325,7 +357,7 @@ class CHIPolicy(ModelScoring, SACPolicy):
         """Initial q(a_{t:T}) of the planner, each (B, H, A): the actor rolled through the ensemble (6.25),
         compiled with the rollout (``compile_rollout``)."""
         return amortised_prior(
-            self.ensemble, self.policy_moments, states, self.planner.horizon, rollout=self.compiled_rollout
+            self.ensemble, self._prior_policy[0], states, self.planner.horizon, rollout=self.compiled_rollout
         )
 
     def planned_mask(self, init_std: th.Tensor) -> th.Tensor:

@@ -15,6 +15,7 @@ import sb3_aif  # noqa: F401  (registers the task ids)
 from aif_core.priors import amortised_prior, squashed_gaussian_moments
 from sb3_aif import CHI
 from sb3_aif.chi import CHIPolicy
+from sb3_aif.chi.policies import ActorMoments
 from sb3_aif.common.model_learning import replay_transitions
 
 #: Displacement per unit action of the hand-built linear dynamics.
@@ -355,3 +356,60 @@ def test_mixture_proposal_follows_the_scores_when_the_prior_is_confidently_wrong
     assert errors["mixture"] < 0.15 and errors["previous"] < 0.15
     with pytest.raises(ValueError, match="proposal_share"):
         linear_policy(proposal="mixture", proposal_share=1.5)
+
+
+def test_the_prior_reads_the_actors_layers_alone_with_the_same_numbers():
+    space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+    policy = CHIPolicy(space, spaces.Box(-1.0, 1.0, (2,), np.float32), lambda _: 1e-3, net_arch=[8, 8])
+    moments = policy._prior_policy[0]
+    assert isinstance(moments, ActorMoments)
+    states = th.randn(16, 3, generator=th.Generator().manual_seed(0)) * 3
+    with th.no_grad():
+        policy.actor.log_std.bias.fill_(5.0)  # above SAC's cap: the clamp is part of the moments
+        for got, expected in zip(moments(states), policy.policy_moments(states), strict=True):
+            th.testing.assert_close(got, expected, rtol=0, atol=0)
+    # The layers are shared, not registered twice: the state dict is SAC's plus the models'.
+    assert not any(key.startswith("_prior_policy") for key in policy.state_dict())
+    with th.no_grad():
+        policy.actor.mu.bias.add_(1.0)  # an update in place: the moments follow it
+        th.testing.assert_close(moments(states)[0], policy.policy_moments(states)[0], rtol=0, atol=0)
+
+
+def test_under_gsde_the_prior_reads_the_actors_own_distribution():
+    space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+    policy = CHIPolicy(space, spaces.Box(-1.0, 1.0, (2,), np.float32), lambda _: 1e-3, use_sde=True)
+    assert policy._prior_policy[0] == policy.policy_moments
+    with pytest.raises(ValueError, match="gSDE"):
+        ActorMoments(policy.actor)
+
+
+def test_a_later_process_loads_the_compiled_prior_from_disk(monkeypatch, tmp_path):
+    from torch._dynamo.utils import counters
+
+    from aif_core.precompiled import PRECOMPILED_DIR
+
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path))
+    th._dynamo.reset()
+    space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+
+    def policy() -> CHIPolicy:
+        th.manual_seed(0)
+        return CHIPolicy(
+            space, spaces.Box(-1.0, 1.0, (2,), np.float32), lambda _: 1e-3, net_arch=[8], ensemble_size=2,
+            model_net_arch=[8], horizon=3, compile_rollout=True,
+        )  # fmt: skip
+
+    states = th.randn(4, 3, generator=th.Generator().manual_seed(1))
+    first = policy()
+    eager = amortised_prior(first.ensemble, first.policy_moments, states, 3)
+    for got, expected in zip(first.amortised_prior(states), eager, strict=True):
+        th.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
+    assert len(list((tmp_path / PRECOMPILED_DIR).glob("amortised_prior-*.bin"))) == 1
+
+    th._dynamo.reset()  # a new process: nothing traced in memory
+    graphs = counters["stats"]["unique_graphs"]
+    later = policy()
+    for got, expected in zip(later.amortised_prior(states), eager, strict=True):
+        th.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
+    assert later.compiled_rollout.precompiled_loads == 1
+    assert counters["stats"]["unique_graphs"] == graphs
