@@ -329,6 +329,7 @@ class CHI(PlannedActing, SAC):
         # SAC's actor step now adds the distillation term (only inside train).
         self._planned_rows_from: int | None = None
         self._distilling = False
+        self._distill_losses: list[float] = []
         self.model_train_freq = check_train_freq("model_train_freq", model_train_freq)
         # Step and episode counts at the last model fit, for model_train_freq.
         self._model_fit_timestep = 0
@@ -346,7 +347,7 @@ class CHI(PlannedActing, SAC):
         self.actor.optimizer.register_step_pre_hook(self._add_distillation_gradient)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_distilling"]
+        return [*super()._excluded_save_params(), "_distilling", "_distill_losses"]
 
     def _add_distillation_gradient(self, *_: Any) -> None:
         if not self._distilling:
@@ -440,7 +441,7 @@ class CHI(PlannedActing, SAC):
             and (buffer.full or buffer.pos > self._planned_rows_from)
         )
         self._distilling = self.distill_weight > 0 and planned_rows
-        self._distill_losses: list[float] = []
+        self._distill_losses = []
         try:
             super().train(gradient_steps, batch_size)
         finally:
