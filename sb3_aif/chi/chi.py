@@ -16,7 +16,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule, TrainFrequencyUnit
 
 from aif_core import Objective, RewardFn
-from aif_core.distillation import plan_distillation_loss
+from aif_core.distillation import plan_distillation_loss, plan_distillation_nll
 from aif_core.validation import check_int, check_nonnegative
 from sb3_aif.chi.policies import PLANNER_ARGUMENTS, CHIPolicy, MlpPolicy
 from sb3_aif.common.acting import PlannedActing
@@ -30,6 +30,8 @@ from sb3_aif.common.construction import (
 
 SelfCHI = TypeVar("SelfCHI", bound="CHI")
 
+#: What the actor learns from the plans with ``distill_weight > 0``.
+DISTILL_LOSSES = ("nll", "mse")
 #: Constructor arguments that configure the policy; given through ``policy_kwargs`` they would be overwritten.
 _POLICY_ARGUMENTS = ("objective", *PLANNER_ARGUMENTS)
 #: ``policy_kwargs`` of the model part, dropped when exporting to a plain SAC.
@@ -182,6 +184,11 @@ class CHI(PlannedActing, SAC):
         Added to SAC's own actor loss in the same optimiser step, so SAC's update is otherwise unchanged;
         the rows of the random warm-up are left out, action noise is part of the target. 0: SAC's actor
         learns from rewards alone (the thesis' CHI).
+    :param distill_loss: with ``distill_weight > 0``, what the actor learns from the plans: ``"nll"`` (the
+        negative log-likelihood of the planned actions under the actor's moment-matched Gaussian, the one
+        that initialises the plan: its mean and its spread, which then grows where the plans move away from
+        the actor, :func:`aif_core.distillation.plan_distillation_nll`) or ``"mse"`` (the squared error of
+        its mean action alone).
     :param reward_fn: a known reward ``fn(s, a, s_next) -> r`` on torch tensors in place of the learned
         reward model, or None.
     :param _init_setup_model: build the networks at construction (SB3 convention).
@@ -257,6 +264,7 @@ class CHI(PlannedActing, SAC):
         reward_fn: RewardFn | None = None,
         reward_window: int | None = None,
         distill_weight: float = 0.0,
+        distill_loss: str = "nll",
         _init_setup_model: bool = True,
     ) -> None:
         given = locals()
@@ -325,6 +333,9 @@ class CHI(PlannedActing, SAC):
             check_int("reward_window", reward_window)
         self.reward_window = reward_window
         self.distill_weight = check_nonnegative("distill_weight", distill_weight)
+        if distill_loss not in DISTILL_LOSSES:
+            raise ValueError(f"unknown distill_loss {distill_loss!r}; choose one of {DISTILL_LOSSES}")
+        self.distill_loss = distill_loss
         # The replay buffer's first row of planned actions (None until the first model fit), and whether
         # SAC's actor step now adds the distillation term (only inside train).
         self._planned_rows_from: int | None = None
@@ -361,9 +372,12 @@ class CHI(PlannedActing, SAC):
             batch = buffer._get_samples(rows, env=self._vec_normalize_env)
         with th.no_grad():
             q_values = self.policy.value(batch.observations)
-        loss = plan_distillation_loss(
-            self.actor(batch.observations, deterministic=True), batch.actions, q_values, self.distill_weight
-        )
+        if self.distill_loss == "nll":
+            mean, std = self.policy.policy_moments(batch.observations)
+            loss = plan_distillation_nll(mean, std, batch.actions, q_values, self.distill_weight)
+        else:
+            actions = self.actor(batch.observations, deterministic=True)
+            loss = plan_distillation_loss(actions, batch.actions, q_values, self.distill_weight)
         loss.backward()
         self._distill_losses.append(loss.item())
 

@@ -336,9 +336,9 @@ class CHIPolicy(ModelScoring, SACPolicy):
         """Whether ``predict`` plans: the planner is on and the models have been fitted."""
         return self.use_planner and int(self.n_model_fits) > 0
 
-    @th.no_grad()
     def policy_moments(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """Mean and std of the actor's pre-squash Gaussian at (B, S) states, each (B, A).
+        """Mean and std of the actor's pre-squash Gaussian at (B, S) states, each (B, A); differentiable (the
+        prior calls it without gradients, ``distill_loss="nll"`` with them).
 
         Read from the actor's own distribution object, so under gSDE the std is the state-dependent
         sqrt(latent^2 @ std^2 + eps) SB3 samples with (the marginal over the exploration matrix), and

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch as th
 
-from aif_core.distillation import plan_distillation_loss
+from aif_core.distillation import DISTILL_STD_FLOOR, plan_distillation_loss, plan_distillation_nll
+from aif_core.priors import squashed_gaussian_moments
 
 
 def test_hand_worked_case():
@@ -50,3 +53,46 @@ def test_bad_weight_raises(weight):
 def test_shape_mismatch_raises():
     with pytest.raises(ValueError, match="same shape"):
         plan_distillation_loss(th.zeros(2, 1), th.zeros(2, 2), th.zeros(2), 1.0)
+
+
+def test_nll_by_hand_for_a_narrow_actor():
+    # A near-deterministic actor: its squashed moments are tanh(mu) and about (1 - tanh^2) sigma.
+    mu, sigma = th.tensor([[0.0]]), th.tensor([[1e-4]])
+    planned, q_values = th.tensor([[0.1]]), th.tensor([4.0])
+    variance = 1e-8 + DISTILL_STD_FLOOR**2
+    expected = 4.0 * 0.5 * (0.1**2 / variance + math.log(variance))
+    assert plan_distillation_nll(mu, sigma, planned, q_values, 1.0).item() == pytest.approx(
+        expected, rel=1e-4
+    )
+
+
+def test_nll_fit_recovers_the_planned_actions_mean_and_spread():
+    # The maximum-likelihood Gaussian of a sample has the sample's moments: fitting the actor's
+    # pre-squash parameters by the loss alone must land its squashed moments on them.
+    gen = th.Generator().manual_seed(0)
+    n = 500
+    planned = (0.3 + 0.2 * th.randn(n, 1, generator=gen)).clamp(-1, 1)
+    mu = th.zeros(1, 1, requires_grad=True)
+    log_sigma = th.zeros(1, 1, requires_grad=True)
+    optimiser = th.optim.Adam([mu, log_sigma], lr=0.05)
+    for _ in range(300):
+        optimiser.zero_grad()
+        loss = plan_distillation_nll(mu.expand(n, 1), log_sigma.exp().expand(n, 1), planned, th.ones(n), 1.0)
+        loss.backward()
+        optimiser.step()
+    mean, std = squashed_gaussian_moments(mu.detach(), log_sigma.detach().exp())
+    assert mean.item() == pytest.approx(planned.mean().item(), abs=3e-3)
+    floor = DISTILL_STD_FLOOR**2
+    assert math.sqrt(std.item() ** 2 + floor) == pytest.approx(planned.std().item(), rel=2e-2)
+
+
+def test_nll_spread_grows_with_the_distance_of_the_plans():
+    # The gradient on the spread: plans far from the actor's mean widen it, plans at its mean narrow it.
+    def spread_gradient(offset: float) -> float:
+        log_sigma = th.full((64, 1), -1.0, requires_grad=True)
+        planned = th.full((64, 1), offset)
+        plan_distillation_nll(th.zeros(64, 1), log_sigma.exp(), planned, th.ones(64), 1.0).backward()
+        return log_sigma.grad.sum().item()
+
+    assert spread_gradient(0.0) > 0  # descent narrows
+    assert spread_gradient(0.9) < 0  # descent widens

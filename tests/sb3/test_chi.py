@@ -316,10 +316,11 @@ def planned_action_error(model: CHI) -> float:
     return float(np.mean((actor - buffer.actions[rows, 0]) ** 2))
 
 
-def test_distillation_pulls_the_actor_to_the_planned_actions(tmp_path):
+@pytest.mark.parametrize("distill_loss", ["nll", "mse"])
+def test_distillation_pulls_the_actor_to_the_planned_actions(tmp_path, distill_loss):
     plain = small_chi(seed=0)
     plain.learn(300)
-    distilled = small_chi(seed=0, distill_weight=5.0)
+    distilled = small_chi(seed=0, distill_weight=5.0, distill_loss=distill_loss)
     distilled.set_logger(configure(str(tmp_path), ["csv"]))
     distilled.learn(300)
     # Planning starts after the first fit, at the end of the random warm-up: those rows are not targets.
@@ -354,3 +355,5 @@ def _save_buffer(model: CHI, tmp_path) -> str:
 def test_bad_distill_weight_raises(weight):
     with pytest.raises(ValueError, match="distill_weight"):
         small_chi(distill_weight=weight)
+    with pytest.raises(ValueError, match="distill_loss"):
+        small_chi(distill_weight=1.0, distill_loss="kl")
