@@ -12,13 +12,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from benchmarks.harness import store
-from benchmarks.reports.report import SeedSummary, summarise_seed
+from benchmarks.reports.report import summarise_seed
+from benchmarks.reports.standard_report import budget_return, load_anchors
 from benchmarks.reports.stats import mean_std
 
 NAME = "headline.md"
 BEGIN, END = "<!-- headline results: written by `python -m benchmarks report` -->", "<!-- end headline -->"
 #: The agents' columns, in order, and their names on the page.
 COLUMNS = {"aif": "AIF", "chi": "CHI", "cem-mpc": "CEM-MPC", "sac": "SAC"}
+#: The published agent of the last column, read from the standard suite's anchors (never pooled with ours).
+REFERENCE = "TD-MPC2"
 
 
 @dataclass(frozen=True)
@@ -29,16 +32,18 @@ class Headline:
     :param profile: profile name.
     :param task: task name.
     :param metric: ``"success rate"`` (share of successful episodes), ``"success after the first"`` (the
-        share of the episodes after the first successful one that succeed) or ``"return"`` (mean return
-        over all of a job's episodes); per seed, then mean ± std over the seeds.
-    :param claim: the thesis claim the row bears on, for the page.
+        share of the episodes after the first successful one that succeed), ``"return"`` (mean return
+        over all of a job's episodes) or ``"return at budget"`` (the mean return of the deterministic
+        evaluation at the job's budget, the published results' quantity); per seed, then mean ± std over
+        the seeds.
+    :param claim: the thesis claim the row bears on, for the page, or None.
     """
 
     suite: str
     profile: str
     task: str
     metric: str
-    claim: int
+    claim: int | None
 
 
 HEADLINES = (
@@ -48,6 +53,10 @@ HEADLINES = (
     Headline("ch3", "cpu", "half_cheetah_run", "return", 4),
     Headline("ch3", "cpu", "half_cheetah_flip", "return", 4),
     Headline("ch6", "cpu", "half_cheetah_run", "return", 7),
+    *(
+        Headline("standard", "standard", task, "return at budget", None)
+        for task in ("cheetah_run", "walker_walk", "cup_catch", "half_cheetah")
+    ),
 )
 
 
@@ -55,7 +64,10 @@ HEADLINES = (
 NOTED_OPTIONS = {"terminal_value": "a learned value past the planning horizon (`terminal_value=True`)"}
 
 
-def _statistic(seed: SeedSummary, metric: str) -> float | None:
+def _statistic(job: store.JobRecords, metric: str) -> float | None:
+    if metric == "return at budget":
+        return budget_return(job)
+    seed = summarise_seed(job)
     if metric == "success rate":
         return seed.success_rate
     return seed.success_after_first if metric == "success after the first" else seed.mean_return
@@ -70,9 +82,10 @@ def headline_markdown(results_dir: Path, headlines: tuple[Headline, ...] = HEADL
     lines = [
         "| task (suite, profile) | env steps per job (after action repeat) | seeds | statistic | claim | "
         + " | ".join(COLUMNS.values())
-        + " |",
-        "|" + "---|" * (5 + len(COLUMNS)),
+        + f" | {REFERENCE} (published) |",
+        "|" + "---|" * (6 + len(COLUMNS)),
     ]
+    anchors = {(a.task, a.budget): a.mean for a in load_anchors() if a.agent == REFERENCE}
     notes: dict[str, list[str]] = defaultdict(list)  # option -> the rows whose AIF jobs used it
     for h in headlines:
         jobs = [j for j in store.load_results(results_dir, h.suite, h.profile) if j.finished]
@@ -87,13 +100,15 @@ def headline_markdown(results_dir: Path, headlines: tuple[Headline, ...] = HEADL
                 if used and row not in notes[option]:
                     notes[option].append(row)
             seeds.add(job.start["seed"])
-            budgets.add(job.start["total_timesteps"])
-            value = _statistic(summarise_seed(job), h.metric)
+            # Older job files name the budget in decisions only.
+            start = job.start
+            budgets.add(start.get("budget_env_steps", start["total_timesteps"] * start["action_repeat"]))
+            value = _statistic(job, h.metric)
             if value is not None:
                 by_algorithm[job.start["algorithm"]].append(value)
         if not by_algorithm:
             continue
-        fmt = ".1f" if h.metric == "return" else ".2f"
+        fmt = ".1f" if h.metric.startswith("return") else ".2f"
         cells = []
         for algorithm in COLUMNS:
             values = by_algorithm.get(algorithm)
@@ -103,10 +118,14 @@ def headline_markdown(results_dir: Path, headlines: tuple[Headline, ...] = HEADL
                 cell += f" (n={len(values)})"
             cells.append(cell)
         budget = ", ".join(f"{b:,}" for b in sorted(budgets))
+        published = (
+            anchors.get((h.task, *budgets)) if h.metric == "return at budget" and len(budgets) == 1 else None
+        )
+        claim = "–" if h.claim is None else h.claim
         lines.append(
-            f"| {h.task} ({h.suite}, {h.profile}) | {budget} | {len(seeds)} | {h.metric} | {h.claim} | "
+            f"| {h.task} ({h.suite}, {h.profile}) | {budget} | {len(seeds)} | {h.metric} | {claim} | "
             + " | ".join(cells)
-            + " |"
+            + f" | {'–' if published is None else f'{published:g}'} |"
         )
     for option, rows in notes.items():
         if rows:

@@ -205,7 +205,8 @@ def task_section(task: str, jobs: list[JobRecords]) -> str:
     for env_id, raw, repeat, decisions, budget, steps in settings:
         lines.append(
             f"`{env_id}`: episodes of {raw} raw steps, action repeat {repeat} ({decisions} decisions); "
-            f"budget {budget} full-length episodes = {steps} env steps (decisions) per job"
+            f"budget {budget} full-length episodes = {steps:,} decisions = {steps * repeat:,} env steps "
+            "(after action repeat) per job"
             + ("; an episode ends early at the goal, leaving room for more episodes." if has_goal else ".")
         )
     seeds = sorted({j.start["seed"] for j in finished})
