@@ -139,7 +139,8 @@ class CHI(PlannedActing, SAC):
         amortised prior: the scores decide which proposal the plan follows, TD-MPC2's practice of mixing
         policy and warm-started samples).
     :param proposal_share: with "mixture", the share of the first iteration's candidates drawn from the
-        shifted previous plan, in (0, 1].
+        shifted previous plan, in (0, 1]; the default 0.9 leaves a tenth to the actor, as TD-MPC2 mixes a
+        few policy samples into many (the docs' CHI notes give the measurement).
     :param propagation: "mixture", "ts" or "mean" particles (:mod:`aif_core.rollout`); with "ts"/"mean",
         ``n_particles`` must be a multiple of ``ensemble_size``.
     :param terminal_value: add SAC's value of the imagined final state, min_i Q_i(s_H, actor mean), after
@@ -247,7 +248,7 @@ class CHI(PlannedActing, SAC):
         relative_beta: float = 1.0,
         keep_elites: float = 0.0,
         proposal: str = "mixture",
-        proposal_share: float = 0.5,
+        proposal_share: float = 0.9,
         propagation: str = "mean",
         terminal_value: bool = False,
         n_epochs: int = 100,

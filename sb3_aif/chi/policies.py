@@ -158,7 +158,7 @@ class CHIPolicy(ModelScoring, SACPolicy):
         amortised prior, so that the scores, not the prior, decide which proposal the plan follows).
         Deterministic plans start from N(0, 1) where they use the previous plan.
     :param proposal_share: with ``"mixture"``, the share of the first iteration's candidates drawn from
-        the shifted previous plan.
+        the shifted previous plan (default 0.9: a tenth from the actor).
     :param propagation: particle propagation, "mixture", "ts" or "mean" (:mod:`aif_core.rollout`).
     :param terminal_value: add ``gamma ** H`` times SAC's value min_i Q_i(s_H, actor mean) of the imagined
         final state and discount the imagined rewards by ``gamma`` (objective "reward" only).
@@ -210,7 +210,7 @@ class CHIPolicy(ModelScoring, SACPolicy):
         relative_beta: float = 1.0,
         keep_elites: float = 0.0,
         proposal: str = "mixture",
-        proposal_share: float = 0.5,
+        proposal_share: float = 0.9,
         propagation: str = "mean",
         terminal_value: bool = False,
         gamma: float = 0.99,

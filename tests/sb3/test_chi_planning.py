@@ -113,16 +113,18 @@ def test_confident_prior_that_the_model_agrees_with_is_kept():
     assert policy.last_plan["kl_init_final"] < 5.0
 
 
-def test_mixture_stays_near_a_prior_that_the_model_agrees_with():
-    # Half the first candidates come from N(0, 1) at an episode's start. Those near the target score as
-    # well as the prior's and pull the plan a little; the far ones get little weight, so the plan stays far
-    # nearer the prior than the broad start.
-    policy = linear_policy(target=(0.5, -0.3), log_std=-4.0, proposal="mixture")
+@pytest.mark.parametrize(("share", "bound"), [(0.5, 0.05), (0.9, 0.1)])
+def test_mixture_stays_near_a_prior_that_the_model_agrees_with(share, bound):
+    # A share of the first candidates comes from N(0, 1) at an episode's start. Those near the target score
+    # as well as the prior's and pull the plan a little, the more the larger their share; the far ones get
+    # little weight, so the plan stays far nearer the prior than the broad start (measured: 2.5% of the
+    # distance between the starts at a share of 0.5, 6.3% at 0.9).
+    policy = linear_policy(target=(0.5, -0.3), log_std=-4.0, proposal="mixture", proposal_share=share)
     states = th.zeros(1, 2)
     action = policy.plan(states, deterministic=True)
     prior_mean, _ = policy.amortised_prior(states)
     distance_between_starts = th.linalg.norm(prior_mean[:, 0]).item()
-    assert th.linalg.norm(action - prior_mean[:, 0]).item() < 0.05 * distance_between_starts
+    assert th.linalg.norm(action - prior_mean[:, 0]).item() < bound * distance_between_starts
 
 
 def test_wrong_prior_is_corrected():
@@ -131,18 +133,19 @@ def test_wrong_prior_is_corrected():
     def reward_fn(s, a, s_next):
         return -(a - a_star).square().sum(-1)
 
-    # The actor prefers (-0.5, 0.3); the model's reward says (0.5, -0.3).
+    # The actor prefers (-0.5, 0.3); the model's reward says (0.5, -0.3). Fig. 6.9's dynamics are those of
+    # the thesis' proposal (Algorithm 3): the mixture's broad candidates correct both priors alike.
     states = th.zeros(1, 2)
-    uncertain = linear_policy(target=(-0.5, 0.3), log_std=-0.5, reward_fn=reward_fn)
+    uncertain = linear_policy(target=(-0.5, 0.3), log_std=-0.5, reward_fn=reward_fn, proposal="amortised")
     prior_mean, _ = uncertain.amortised_prior(states)
     prior_error = th.linalg.norm(prior_mean[0, 0] - a_star)
     uncertain_error = th.linalg.norm(uncertain.plan(states, deterministic=True) - a_star)
     assert uncertain_error < 0.35 * prior_error
     # A confident but wrong prior is still moved towards the model's optimum, but less far.
-    confident = linear_policy(target=(-0.5, 0.3), log_std=-2.0, reward_fn=reward_fn)
+    confident = linear_policy(target=(-0.5, 0.3), log_std=-2.0, reward_fn=reward_fn, proposal="amortised")
     confident_error = th.linalg.norm(confident.plan(states, deterministic=True) - a_star)
     assert uncertain_error < confident_error < 0.9 * prior_error
-    agreeing = linear_policy(target=(0.5, -0.3), log_std=-2.0, reward_fn=reward_fn)
+    agreeing = linear_policy(target=(0.5, -0.3), log_std=-2.0, reward_fn=reward_fn, proposal="amortised")
     agreeing.plan(states, deterministic=True)
     assert confident.last_plan["kl_init_final"] > 10 * agreeing.last_plan["kl_init_final"]
 
@@ -281,8 +284,10 @@ def test_models_fit_the_replay_buffer():
         reward = model.policy.reward_model(states, actions, next_states)
     # The true dynamics move by 0.05 * a per step; the reward is minus the distance after the move.
     th.testing.assert_close(next_states, (states + SPEED * actions).clamp(0, 1), atol=1e-5, rtol=0)
-    # Errors well below a step (0.05) and the spread of the rewards: no row is paired with the wrong step.
-    assert (predicted.mean(0) - next_states).abs().mean() < 0.005
+    # Errors well below a step (0.05) and the spread of the rewards: no row is paired with the wrong step
+    # (a row off by one would be out by the next move, 0.025 on average over uniform actions). Rows against
+    # a wall, where the clamp bends the dynamics, are fitted less closely than the rest.
+    assert (predicted.mean(0) - next_states).abs().mean() < 0.2 * SPEED
     assert (reward - rewards).abs().mean() < 0.3 * rewards.std()
 
 
