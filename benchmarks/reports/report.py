@@ -301,6 +301,8 @@ def plot_curves(by_task: dict[str, list[JobRecords]], path: Path, title: str) ->
             by_algorithm[j.start["algorithm"]].append(j)
         budget = max(j.start["total_timesteps"] for j in jobs)
         grid = np.linspace(0, budget, GRID_POINTS + 1)[1:]
+        # The curves run over decisions; the axis counts env steps after action repeat, the field's unit.
+        repeat = max(j.start["action_repeat"] for j in jobs)
         changes = {
             (j.start.get("env_kwargs") or {}).get("goal_change_episode", 0) * j.start["decisions_per_episode"]
             for j in jobs
@@ -315,12 +317,12 @@ def plot_curves(by_task: dict[str, list[JobRecords]], path: Path, title: str) ->
                 x, mean, low, high = grid_curve(algo_jobs, key, grid)
                 if x.size == 0:
                     continue
-                (line,) = ax.plot(x, mean, lw=1.5, label=f"{algorithm} ({len(algo_jobs)} seeds)")
-                ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2, lw=0)
+                (line,) = ax.plot(repeat * x, mean, lw=1.5, label=f"{algorithm} ({len(algo_jobs)} seeds)")
+                ax.fill_between(repeat * x, low, high, color=line.get_color(), alpha=0.2, lw=0)
             for change in changes:
-                ax.axvline(change, color="k", ls=":", lw=1, label="goal moves")
+                ax.axvline(repeat * change, color="k", ls=":", lw=1, label="goal moves")
             ax.set_title(task.replace("_", " "))
-            ax.set_xlabel("env steps (agent decisions)")
+            ax.set_xlabel("env steps (after action repeat)")
             ax.set_ylabel(label)
             if key in LOG_SCALE_KEYS:
                 ax.set_yscale("symlog", linthresh=1.0)
@@ -328,7 +330,7 @@ def plot_curves(by_task: dict[str, list[JobRecords]], path: Path, title: str) ->
                 ax.set_ylim(bottom=0.0)
             if key == "success":
                 ax.set_ylim(top=1.02)
-            ax.set_xlim(0, budget)
+            ax.set_xlim(0, repeat * budget)
             ax.grid(alpha=0.3)
             ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2, frameon=False)
     fig.suptitle(f"{title}: mean over seeds (every point holds all of them), band: min-max over seeds")
