@@ -33,13 +33,15 @@ from aif_core.validation import check_nonnegative
 DISTILL_STD_FLOOR = 0.01
 
 
-def _check(weight: float, predicted: th.Tensor, planned: th.Tensor) -> None:
+def _scale(weight: float, q_values: th.Tensor, predicted: th.Tensor, planned: th.Tensor) -> th.Tensor:
+    """weight x mean|Q|, held constant, after checking the weight and the shapes."""
     check_nonnegative("the distillation weight", weight)
     if predicted.shape != planned.shape:
         raise ValueError(
             f"actor actions {tuple(predicted.shape)} and planned actions {tuple(planned.shape)} must have "
             "the same shape"
         )
+    return weight * q_values.detach().abs().mean()
 
 
 def plan_distillation_loss(
@@ -56,9 +58,8 @@ def plan_distillation_loss(
     :param weight: the ratio of this term to the Q term, >= 0 (TD3+BC's alpha = 2.5 is a weight of 0.4).
     :return: the scalar loss.
     """
-    _check(weight, actor_actions, planned_actions)
-    scale = q_values.detach().abs().mean()
-    return weight * scale * (actor_actions - planned_actions.detach()).pow(2).mean()
+    scale = _scale(weight, q_values, actor_actions, planned_actions)
+    return scale * (actor_actions - planned_actions.detach()).pow(2).mean()
 
 
 def plan_distillation_nll(
@@ -84,8 +85,8 @@ def plan_distillation_nll(
     :param std_floor: the spread added in quadrature, > 0 (:data:`DISTILL_STD_FLOOR`).
     :return: the scalar loss.
     """
-    _check(weight, pre_squash_mean, planned_actions)
+    scale = _scale(weight, q_values, pre_squash_mean, planned_actions)
     mean, std = squashed_gaussian_moments(pre_squash_mean, pre_squash_std)
     variance = std.square() + std_floor**2
     nll = 0.5 * ((planned_actions.detach() - mean).square() / variance + variance.log())
-    return weight * q_values.detach().abs().mean() * nll.mean()
+    return scale * nll.mean()

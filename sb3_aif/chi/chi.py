@@ -371,13 +371,15 @@ class CHI(PlannedActing, SAC):
         else:
             rows = np.random.randint(self._planned_rows_from, buffer.pos, size=self.batch_size)
             batch = buffer._get_samples(rows, env=self._vec_normalize_env)
+        # One pass of the actor: its squashed mean is its deterministic action, and the critic's scale is
+        # read there.
+        mean, std = self.policy.policy_moments(batch.observations)
+        actions = th.tanh(mean)
         with th.no_grad():
-            q_values = self.policy.value(batch.observations)
+            q_values = self.policy.min_q(batch.observations, actions)
         if self.distill_loss == "nll":
-            mean, std = self.policy.policy_moments(batch.observations)
             loss = plan_distillation_nll(mean, std, batch.actions, q_values, self.distill_weight)
         else:
-            actions = self.actor(batch.observations, deterministic=True)
             loss = plan_distillation_loss(actions, batch.actions, q_values, self.distill_weight)
         loss.backward()
         self._distill_losses.append(loss.item())

@@ -73,9 +73,14 @@ class ActorMoments(nn.Module):
         shared, not copied, so the module follows every update.
     """
 
+    @staticmethod
+    def reads(actor: Actor) -> bool:
+        """Whether the actor's layers alone give its moments: no gSDE, and the flat state as its features."""
+        return not actor.use_sde and type(actor.features_extractor) is FlattenExtractor
+
     def __init__(self, actor: Actor) -> None:
         super().__init__()
-        if actor.use_sde or type(actor.features_extractor) is not FlattenExtractor:
+        if not self.reads(actor):
             raise ValueError("ActorMoments reads an actor without gSDE whose features are the flat state")
         self.latent_pi, self.mu, self.log_std = actor.latent_pi, actor.mu, actor.log_std
 
@@ -288,12 +293,11 @@ class CHIPolicy(ModelScoring, SACPolicy):
             relative_beta=relative_beta,
             keep_elites=keep_elites,
         )
-        # What the prior rolls through the model: the actor's layers alone where they say everything (kept in
-        # a tuple, so that they are not registered twice in the state dict), else the actor's own method.
-        self._prior_policy = (
-            (ActorMoments(self.actor),)
-            if not use_sde and type(self.actor.features_extractor) is FlattenExtractor
-            else (self.policy_moments,)
+        #: What the prior rolls through the model: the actor's layers alone where they give its moments, else
+        #: the actor's own method. Kept out of the submodules (as TorchRL's losses keep a frozen model), so
+        #: that the actor's layers are not in the state dict twice.
+        self.__dict__["prior_policy"] = (
+            ActorMoments(self.actor) if ActorMoments.reads(self.actor) else self.policy_moments
         )
         #: Model fits so far: predict plans only once the models were fitted. Not a buffer: SB3 treats every
         #: state-dict tensor as a float weight (its tests perturb them with rand_like), so the count is saved
@@ -348,16 +352,19 @@ class CHIPolicy(ModelScoring, SACPolicy):
         gaussian = self.actor.action_dist.proba_distribution(mean, log_std, **kwargs).distribution
         return gaussian.mean, gaussian.stddev
 
+    def min_q(self, states: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """SAC's pessimistic value min_i Q_i(s, a) of (M, S) states and (M, A) scaled actions, (M,)."""
+        return th.cat(self.critic(states, actions), dim=1).min(dim=1).values
+
     def value(self, states: th.Tensor) -> th.Tensor:
         """SAC's value of (M, S) states under its actor's mean action: min_i Q_i(s, mu(s)), (M,)."""
-        actions = self.actor(states, deterministic=True)
-        return th.cat(self.critic(states, actions), dim=1).min(dim=1).values
+        return self.min_q(states, self.actor(states, deterministic=True))
 
     def amortised_prior(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Initial q(a_{t:T}) of the planner, each (B, H, A): the actor rolled through the ensemble (6.25),
         compiled with the rollout (``compile_rollout``)."""
         return amortised_prior(
-            self.ensemble, self._prior_policy[0], states, self.planner.horizon, rollout=self.compiled_rollout
+            self.ensemble, self.prior_policy, states, self.planner.horizon, rollout=self.compiled_rollout
         )
 
     def planned_mask(self, init_std: th.Tensor) -> th.Tensor:

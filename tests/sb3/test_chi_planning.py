@@ -366,7 +366,7 @@ def test_mixture_proposal_follows_the_scores_when_the_prior_is_confidently_wrong
 def test_the_prior_reads_the_actors_layers_alone_with_the_same_numbers():
     space = spaces.Box(-1.0, 1.0, (3,), np.float32)
     policy = CHIPolicy(space, spaces.Box(-1.0, 1.0, (2,), np.float32), lambda _: 1e-3, net_arch=[8, 8])
-    moments = policy._prior_policy[0]
+    moments = policy.prior_policy
     assert isinstance(moments, ActorMoments)
     states = th.randn(16, 3, generator=th.Generator().manual_seed(0)) * 3
     with th.no_grad():
@@ -374,7 +374,7 @@ def test_the_prior_reads_the_actors_layers_alone_with_the_same_numbers():
         for got, expected in zip(moments(states), policy.policy_moments(states), strict=True):
             th.testing.assert_close(got, expected, rtol=0, atol=0)
     # The layers are shared, not registered twice: the state dict is SAC's plus the models'.
-    assert not any(key.startswith("_prior_policy") for key in policy.state_dict())
+    assert not any(key.startswith("prior_policy") for key in policy.state_dict())
     with th.no_grad():
         policy.actor.mu.bias.add_(1.0)  # an update in place: the moments follow it
         th.testing.assert_close(moments(states)[0], policy.policy_moments(states)[0], rtol=0, atol=0)
@@ -383,7 +383,7 @@ def test_the_prior_reads_the_actors_layers_alone_with_the_same_numbers():
 def test_under_gsde_the_prior_reads_the_actors_own_distribution():
     space = spaces.Box(-1.0, 1.0, (3,), np.float32)
     policy = CHIPolicy(space, spaces.Box(-1.0, 1.0, (2,), np.float32), lambda _: 1e-3, use_sde=True)
-    assert policy._prior_policy[0] == policy.policy_moments
+    assert policy.prior_policy == policy.policy_moments
     with pytest.raises(ValueError, match="gSDE"):
         ActorMoments(policy.actor)
 
