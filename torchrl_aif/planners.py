@@ -8,6 +8,7 @@ No imagined step creates a TensorDict, which is what makes it faster than rollin
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import torch as th
@@ -91,6 +92,18 @@ class EFEPlanner(MPCPlannerBase):
             :class:`aif_core.SequencePlanner`.
         policy_prior (TensorDictModuleBase, optional): the amortised policy initialising q (see above).
         prior_loc_key, prior_scale_key, prior_action_key (NestedKey): the prior's entries read.
+        value_network (TensorDictModuleBase, optional): a value of the state after the horizon, added to
+            each candidate's extrinsic sum times ``gamma ** H`` (the return beyond the horizon, CHI's
+            ``terminal_value``, §6.2.6). It reads the world model's observation key and writes
+            ``value_key`` (e.g. a TorchRL ``ValueOperator``), in the units of the rewards the model
+            predicts, and is called under deterministic exploration on each particle's final imagined
+            state. Defaults to None (the thesis' H-step sum).
+        value_key (NestedKey): the value network's entry read, (M,) or (M, 1). Defaults to
+            ``"state_value"``.
+        gamma (float, optional): the discount of the imagined rewards, step tau weighted by
+            ``gamma ** tau``, in (0, 1]. Required with ``value_network``: the discount it was trained
+            with, so that the value and the rewards before it share one scale. Defaults to None: 1 (the
+            plain sum) without a value network.
         generator (torch.Generator, optional): generator of all draws; defaults to torch's global one.
         action_key (NestedKey): the action entry written. Defaults to ``"action"``.
 
@@ -142,6 +155,9 @@ class EFEPlanner(MPCPlannerBase):
         prior_loc_key: NestedKey = "loc",
         prior_scale_key: NestedKey = "scale",
         prior_action_key: NestedKey | None = None,
+        value_network: TensorDictModuleBase | None = None,
+        value_key: NestedKey = "state_value",
+        gamma: float | None = None,
         generator: th.Generator | None = None,
         action_key: NestedKey = "action",
     ) -> None:
@@ -160,6 +176,14 @@ class EFEPlanner(MPCPlannerBase):
         if not objective.plans:
             raise ValueError(f"objective {objective.name!r} does not plan; choose one that scores sequences")
         check_planning(n_particles, kl_tol)
+        if value_network is not None and gamma is None:
+            raise ValueError(
+                "a value_network needs gamma, the discount it was trained with: the imagined rewards are "
+                "discounted by it and the value after the horizon weighted by gamma ** planning_horizon"
+            )
+        gamma = 1.0 if gamma is None else gamma
+        if not (math.isfinite(gamma) and 0.0 < gamma <= 1.0):
+            raise ValueError(f"gamma must be in (0, 1], got {gamma}")
         warn_pointless(objective, world_model.ensemble.ensemble_size)
         # Clear errors now rather than shape errors inside the first rollout.
         check_world_model_specs(world_model, env.full_observation_spec, env.full_action_spec, action_key)
@@ -197,6 +221,9 @@ class EFEPlanner(MPCPlannerBase):
         self.prior_loc_key = prior_loc_key
         self.prior_scale_key = prior_scale_key
         self.prior_action_key = action_key if prior_action_key is None else prior_action_key
+        self.value_network = value_network
+        self.value_key = value_key
+        self.gamma = gamma
         self.generator = generator
         self.last_plan: PlanResult | None = None
 
@@ -219,9 +246,25 @@ class EFEPlanner(MPCPlannerBase):
         with matmul_precision(self.matmul_dtype, wm.reward_model):
             return score_sequences(
                 wm.ensemble, wm.core_reward_fn, self.objective, states, actions, self.n_particles,
-                self.generator, self.propagation, rollout=self.compiled_rollout,
-                matmul_dtype=self.matmul_dtype,
+                self.generator, self.propagation, self.gamma,
+                None if self.value_network is None else self._terminal_value, self.compiled_rollout,
+                self.matmul_dtype,
             )  # fmt: skip
+
+    def _terminal_value(self, states: th.Tensor) -> th.Tensor:
+        """The value network's (M,) values of (M, S) imagined final states (an ``aif_core.ValueFn``)."""
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            out = self.value_network(
+                TensorDict({self.world_model.observation_key: states}, batch_size=states.shape[:1])
+            )
+        value = out.get(self.value_key, None)
+        if value is None or value.numel() != states.shape[0]:
+            got = "nothing" if value is None else f"shape {tuple(value.shape)}"
+            raise ValueError(
+                f"value_network must write {self.value_key!r} with one value per state, (M,) or (M, 1) for "
+                f"M = {states.shape[0]} states; it wrote {got}"
+            )
+        return value.reshape(states.shape[0])
 
     def _score_fn(self, states: th.Tensor):
         """The score of (B, N, H, A) core-space candidates from ``states``, for the planner."""

@@ -260,3 +260,73 @@ def test_bfloat16_matmuls_score_as_float32(make_world_model):
     th.testing.assert_close(low, full, rtol=0.02, atol=0.02 * float(full.abs().max()))
     with pytest.raises(ValueError, match="matmul_dtype must be None"):
         _planner(make_world_model, matmul_dtype="int8")
+
+
+def _still_world(make_world_model):
+    """A world model in which no action moves the state (every member's weights zero: a zero mean delta)
+    and every step earns a reward of 1, so that a candidate's score can be worked out by hand."""
+    env = _mock_env()
+    wm = make_world_model(
+        state_dim=1, action_dim=1, action_spec=env.action_spec, reward=lambda s, a, s2: th.ones(s.shape[0])
+    )
+    with th.no_grad():
+        for parameter in wm.ensemble.parameters():
+            parameter.zero_()
+    return env, wm
+
+
+class TestValueAfterHorizon:
+    @pytest.mark.parametrize("squeeze", [False, True])  # a ValueOperator writes (M, 1); (M,) works too
+    def test_scores_by_hand(self, make_world_model, squeeze):
+        env, wm = _still_world(make_world_model)
+
+        def value(obs):
+            v = 2.0 * obs + 0.5
+            return v.squeeze(-1) if squeeze else v
+
+        value_network = TensorDictModule(value, ["observation"], ["state_value"])
+        planner = EFEPlanner(
+            env, wm, objective="reward", planning_horizon=4, optim_steps=1, num_candidates=8, top_k=2,
+            value_network=value_network, gamma=0.9,
+        )  # fmt: skip
+        obs = th.tensor([[0.3], [-1.2]])
+        td = TensorDict({"observation": obs}, [2])
+        scores = planner.score_candidates(td, LOW + (HIGH - LOW) * th.rand(2, 8, 4, 1))
+        # sum_{t<4} 0.9^t * 1 + 0.9^4 * V(s_4), with s_4 = s_0 in the still world.
+        expected = sum(0.9**t for t in range(4)) + 0.9**4 * (2.0 * obs + 0.5)
+        th.testing.assert_close(scores.score, expected.expand(2, 8).to(scores.score.dtype))
+        th.testing.assert_close(scores.extrinsic, scores.score)
+
+    def test_discount_without_value(self, make_world_model):
+        env, wm = _still_world(make_world_model)
+        planner = EFEPlanner(
+            env, wm, objective="reward", planning_horizon=3, optim_steps=1, num_candidates=4, top_k=2,
+            gamma=0.5,
+        )  # fmt: skip
+        td = TensorDict({"observation": th.zeros(1, 1)}, [1])
+        scores = planner.score_candidates(td, th.zeros(1, 4, 3, 1))
+        th.testing.assert_close(scores.score, th.full((1, 4), 1.75, dtype=scores.score.dtype))  # 1 + .5 + .25
+        plain = EFEPlanner(env, wm, objective="reward", planning_horizon=3, num_candidates=4, top_k=2)
+        assert plain.gamma == 1.0  # the thesis' plain sum
+
+    def test_plans_with_it(self, make_world_model):
+        value = TensorDictModule(lambda obs: obs.sum(-1, keepdim=True), ["observation"], ["state_value"])
+        env, _, planner = _planner(make_world_model, "reward", value_network=value, gamma=0.99)
+        action = planner(env.reset(TensorDict(batch_size=[3])))["action"]
+        assert env.action_spec.is_in(action)
+
+    def test_errors(self, make_world_model):
+        value_network = TensorDictModule(lambda obs: obs, ["observation"], ["state_value"])
+        with pytest.raises(ValueError, match="needs gamma"):
+            _planner(make_world_model, "reward", value_network=value_network)
+        for gamma in (0.0, 1.5, float("nan")):
+            with pytest.raises(ValueError, match=r"gamma must be in \(0, 1\]"):
+                _planner(make_world_model, "reward", gamma=gamma)
+        wrong_key = TensorDictModule(lambda obs: obs, ["observation"], ["value"])
+        env, _, planner = _planner(make_world_model, "reward", value_network=wrong_key, gamma=0.9)
+        with pytest.raises(ValueError, match="must write 'state_value'.*wrote nothing"):
+            planner(env.reset(TensorDict(batch_size=[2])))
+        too_many = TensorDictModule(lambda obs: obs.expand(-1, 3), ["observation"], ["state_value"])
+        env, _, planner = _planner(make_world_model, "reward", value_network=too_many, gamma=0.9)
+        with pytest.raises(ValueError, match=r"wrote shape \(\d+, 3\)"):
+            planner(env.reset(TensorDict(batch_size=[2])))

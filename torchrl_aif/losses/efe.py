@@ -50,8 +50,8 @@ class EFELoss(LossModule):
     steps, with no critic to bootstrap from, so :meth:`make_value_estimator` raises
     ``NotImplementedError``. Set ``horizon`` for how far the actor looks; for a return beyond it, train a
     critic with a TorchRL value loss (e.g. ``SACLoss`` on the replay buffer) and plan with
-    :class:`~torchrl_aif.EFEPlanner` (``policy_prior=actor``), or use SB3's ``CHI`` with
-    ``terminal_value=True``, which adds the critic's value of the imagined final state.
+    :class:`~torchrl_aif.EFEPlanner` (``policy_prior=actor, value_network=critic, gamma=...``), which adds
+    the critic's value of the imagined final state, as SB3's ``CHI(terminal_value=True)`` does.
 
     Args:
         actor_network (TensorDictModuleBase): the actor.
@@ -155,8 +155,8 @@ class EFELoss(LossModule):
         raise NotImplementedError(
             "EFELoss has no value estimator: its score is the sum of the objective over `horizon` imagined "
             "steps, with no critic. Set `horizon` for how far the actor looks; for returns beyond it, train "
-            "a critic with a TorchRL value loss (e.g. SACLoss) and plan with EFEPlanner(policy_prior=actor), "
-            "or use sb3_aif.CHI(terminal_value=True)."
+            "a critic with a TorchRL value loss (e.g. SACLoss) and plan with EFEPlanner(policy_prior=actor, "
+            "value_network=critic, gamma=...), which adds its value of the imagined final state."
         )
 
     @dispatch
