@@ -195,9 +195,9 @@ class _Compiled:
     def _call_graph_file(self, args: tuple[Any, ...], cpp_wrapper: bool) -> Any:
         """``fn(*args)`` through the graph kept on disk for these arguments (:mod:`aif_core.precompiled`),
         compiled and written on the first call where there is none; None where this call has no file (not
-        on CPU, an argument that cannot be described, code that is not one graph, a guard that fails): the
-        plain compiled path then runs it."""
-        if not self.precompiled:
+        on CPU, inductor's caches turned off, an argument that cannot be described, code that is not one
+        graph, a guard that fails): the plain compiled path then runs it."""
+        if not self.precompiled or self._caches_off():
             return None
         # Describing the arguments takes about half a millisecond; the same objects with the same tensor
         # metadata (devices included) and constants are described once, and their file's graph then checks
@@ -225,6 +225,15 @@ class _Compiled:
         except Exception:  # a guard that the file kept failed: the plain path guards on everything
             self._graph_files[path] = None
             return None
+
+    @staticmethod
+    def _caches_off() -> bool:
+        """Whether this process turned inductor's on-disk caches off (``force_disable_caches``, e.g. to time
+        a cold compile): the graph files are such a cache, so none is read or written, and no marker is
+        left that would keep later processes, whose caches are on, from writing one."""
+        from torch._inductor import config  # loaded by th.compile already
+
+        return bool(config.force_disable_caches)
 
     def _open_graph_file(self, path: Path, args: tuple[Any, ...]) -> Callable[..., Any] | None:
         """The graph in ``path``, or one compiled now and written there; None where the code does not

@@ -120,6 +120,22 @@ def test_what_a_file_cannot_stand_for_takes_the_plain_compiled_path(cache_dir):
     assert rollout.fallback_reason is None and rollout.compile_seconds > 0  # compiled, by the plain path
 
 
+def test_caches_turned_off_leave_no_file_and_no_marker(cache_dir):
+    # A process that turns inductor's caches off (as the throughput study's cold compile does) compiles
+    # by the plain path and leaves nothing that would stop a later process from writing the file.
+    ensemble, reward = small_models()
+    args = rollout_args(ensemble, reward)
+    with th._inductor.config.patch(force_disable_caches=True):
+        rollout = CompiledRollout()
+        th.testing.assert_close(scores(rollout, args), scores(None, args), rtol=1e-5, atol=1e-5)
+    assert not cache_dir.exists() or not list(cache_dir.iterdir())
+    assert rollout.fallback_reason is None and rollout.compile_seconds > 0
+    th._dynamo.reset()
+    later = CompiledRollout()
+    th.testing.assert_close(scores(later, args), scores(None, args), rtol=1e-5, atol=1e-5)
+    assert len(list(cache_dir.glob("member_fixed_rollout-*.bin"))) == 1
+
+
 def test_code_that_is_not_one_graph_is_marked_and_runs_compiled_by_the_plain_path(cache_dir):
     def split(x: th.Tensor) -> th.Tensor:
         y = x.sin()
