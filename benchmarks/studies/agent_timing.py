@@ -3,7 +3,7 @@ the workers that time an agent's plans in a checkout of this project (``python -
 benchmarks.studies.throughput --baseline PATH``), so that a speedup over an earlier commit is measured in
 one run, plan by plan, each side in a fresh process of its own (a process that has run other planners, as
 the harness has, plans measurably slower than a fresh one), and the first compiled plan of a fresh process
-(:func:`first_compiled_plan`).
+(:func:`first_plan`).
 
 A worker runs this file as a script with its checkout first on the path, so it imports that checkout's
 ``benchmarks`` and libraries: eager, it needs only their ``ALGORITHMS``, ``PROFILES``, ``TASKS``,
@@ -97,13 +97,26 @@ class CheckoutPlans:
         self._worker.wait(timeout=60)
 
 
-def first_compiled_plan(algorithm: str, task: str, profile: str = "cpu") -> float:
-    """Seconds of the first compiled plan of a benchmark agent in a fresh process of this checkout on one
-    thread: tracing, then compiling or loading what inductor's on-disk cache holds for these shapes."""
+def first_plan(
+    algorithm: str, task: str, profile: str = "cpu", compiled: bool = True, cache_dir: str | None = None
+) -> float:
+    """Seconds of the first plan of a benchmark agent in a fresh process of this checkout on one thread;
+    compiled, that is tracing, then compiling or loading what inductor's on-disk cache holds for these shapes.
+
+    :param algorithm: the benchmark algorithm's name.
+    :param task: the task's name.
+    :param profile: the profile's name.
+    :param compiled: plan with a ``CompiledRollout`` (else eagerly).
+    :param cache_dir: inductor's cache folder for that process (``$TORCHINDUCTOR_CACHE_DIR``); an empty
+        folder times a compile as on a fresh machine. None: the one this process would use.
+    """
     checkout = Path(__file__).resolve().parents[2]
     env = {**os.environ, "PYTHONPATH": str(checkout), "OMP_NUM_THREADS": "1"}
+    if cache_dir is not None:
+        env["TORCHINDUCTOR_CACHE_DIR"] = cache_dir
+    mode = "first" if compiled else "first-eager"
     done = subprocess.run(
-        [sys.executable, __file__, algorithm, task, profile, "first"],
+        [sys.executable, __file__, algorithm, task, profile, mode],
         cwd=checkout, env=env, capture_output=True, text=True, check=True, timeout=900,
     )  # fmt: skip
     return float(next(line for line in done.stdout.splitlines() if line.startswith(_ANSWER))[len(_ANSWER) :])
@@ -116,7 +129,7 @@ def _worker(algorithm: str, task: str, profile: str, mode: str) -> None:
         from aif_core import CompiledRollout
 
         policy.compiled_rollout = CompiledRollout()
-    if mode == "first":
+    if mode in ("first", "first-eager"):
         print(f"{_ANSWER}{plan_seconds(policy, obs)!r}", flush=True)
         env.close()
         return

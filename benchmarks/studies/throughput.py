@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
@@ -63,7 +64,7 @@ from benchmarks.harness.machine import (
 )
 from benchmarks.harness.runners import REPO
 from benchmarks.harness.store import now, write_report
-from benchmarks.studies.agent_timing import CheckoutPlans, benchmark_agent, first_compiled_plan, plan_seconds
+from benchmarks.studies.agent_timing import CheckoutPlans, benchmark_agent, first_plan, plan_seconds
 from benchmarks.studies.throughput_report import PEAK_TARGET, markdown
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
@@ -263,25 +264,29 @@ def decision_times(
     compiled rollout and with bfloat16 matmuls (eager), interleaved so that a drifting machine load hits all
     alike.
 
-    ``compile_s`` is the first compiled plan's time less an eager plan's, compiled with inductor's caches
-    off (as on a fresh machine), and ``break_even_plans`` the plans after which the compiled path has saved
-    that time (None when it is not faster). ``warm_start_s`` is the first compiled plan of a fresh process
-    whose on-disk caches hold these shapes (a first fresh process fills them). ``flops`` counts the
-    matmuls of one plan (:func:`decision_flops`) and ``peak_flops`` is the fp32 matmul peak
-    (:func:`peak_matmul_flops`) measured on the same thread just before the timed plans, so that the share
-    of the peak a compiled plan reaches is a ratio of two numbers of this run.
+    ``compile_s`` is the first compiled plan of a fresh process with an empty inductor cache folder (as on
+    a fresh machine) less the first eager plan of another, and ``break_even_plans`` the plans after which
+    the compiled path has saved that time (None when it is not faster). ``warm_start_s`` is the first
+    compiled plan of a fresh process whose on-disk caches hold these shapes (this process fills them).
+    ``flops`` counts the matmuls of one plan (:func:`decision_flops`) and ``peak_flops`` is the fp32 matmul
+    peak (:func:`peak_matmul_flops`) measured on the same thread just before the timed plans, so that the
+    share of the peak a compiled plan reaches is a ratio of two numbers of this run.
     """
     policy, obs, env = benchmark_agent(algorithm, task, profile, device)
 
     plan_seconds(policy, obs)  # warm-up
     flops = decision_flops(policy, obs)
-    eager_first = plan_seconds(policy, obs)
+    # A cold compile, as on a fresh machine: a fresh process (dynamo's in-process cache would hold an
+    # earlier agent's graph of the same shapes) with an empty inductor cache folder, against that process'
+    # first eager plan.
+    with tempfile.TemporaryDirectory() as empty:
+        compile_s = max(
+            0.0,
+            first_plan(algorithm, task, profile, cache_dir=empty)
+            - first_plan(algorithm, task, profile, compiled=False),
+        )
     policy.compiled_rollout = CompiledRollout()
-    # A cold compile, as on a fresh machine: dynamo's in-process cache (an earlier agent's graph of the same
-    # shapes) and inductor's on-disk caches would hide most of it.
-    th._dynamo.reset()
-    with th._inductor.config.patch(force_disable_caches=True):
-        first = plan_seconds(policy, obs)
+    plan_seconds(policy, obs)  # compiles (or loads) in this process
     peak = peak_matmul_flops(device=device)["flops"]
     eager, compiled, low = [], [], []
     for _ in range(plans):
@@ -292,11 +297,9 @@ def decision_times(
         policy.matmul_dtype, policy.compiled_rollout = None, rollout
         compiled.append(plan_seconds(policy, obs))
     env.close()
-    first_compiled_plan(algorithm, task, profile)  # fills inductor's on-disk caches if they were cold
-    warm_start_s = first_compiled_plan(algorithm, task, profile)
+    warm_start_s = first_plan(algorithm, task, profile)  # this process' compile filled the caches
     eager_ms, compiled_ms = 1e3 * float(np.median(eager)), 1e3 * float(np.median(compiled))
     bfloat16_ms = 1e3 * float(np.median(low))
-    compile_s = max(0.0, first - eager_first)
     saved_ms = eager_ms - compiled_ms
     return dict(
         algorithm=algorithm,

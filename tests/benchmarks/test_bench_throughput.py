@@ -82,6 +82,19 @@ def test_a_decisions_flops_are_those_of_its_models_at_the_planners_sizes(one_thr
     assert policy.compiled_rollout is None  # counted on the eager plan, the policy's rollout restored
 
 
+def test_a_first_plan_compiles_into_the_cache_folder_it_is_given(tmp_path) -> None:
+    # The study's cold compile runs in a fresh process with an empty cache folder: that process must use
+    # it (its graph file lands there), and an eager first plan must leave it empty.
+    from aif_core.precompiled import PRECOMPILED_DIR
+    from benchmarks.studies.agent_timing import first_plan
+
+    eager, compiled = tmp_path / "eager", tmp_path / "compiled"
+    assert first_plan("aif", "mountain_car", "test", compiled=False, cache_dir=str(eager)) > 0
+    assert not eager.exists() or not list(eager.rglob("*.bin"))
+    assert first_plan("aif", "mountain_car", "test", cache_dir=str(compiled)) > 0
+    assert len(list((compiled / PRECOMPILED_DIR).glob("*.bin"))) == 1
+
+
 def test_decision_times_compare_eager_and_compiled_plans_of_a_benchmark_agent(one_thread) -> None:
     from benchmarks.studies.throughput import decision_times
 
