@@ -236,11 +236,13 @@ def profile_planner(config: PlannerConfig = PROFILED, device: str = "cpu", rows:
     return prof.key_averages().table(sort_by=sort, row_limit=rows)
 
 
-#: (algorithm, task) pairs of :func:`decision_times`: the cpu profile's planners, dense and sparse tasks.
+#: (algorithm, task) pairs of :func:`decision_times`: the cpu profile's planners, dense and sparse tasks;
+#: CHI beside its planner without the prior at the same candidates (what the prior's rollout costs).
 DECISION_AGENTS = (
     ("aif", "half_cheetah_run"),
     ("cem-mpc", "half_cheetah_run"),
     ("chi", "half_cheetah_run"),
+    ("chi-no-prior", "half_cheetah_run"),
     ("aif", "mountain_car"),
 )
 
