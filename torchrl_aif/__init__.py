@@ -5,8 +5,15 @@ and losses. It does not import Stable-Baselines3.
 """
 
 from torchrl_aif.envs import AIFModelEnv
-from torchrl_aif.losses import EFELoss, EnsembleModelLoss
+from torchrl_aif.losses import EFELoss, EnsembleModelLoss, PlanDistillationLoss
 from torchrl_aif.planners import EFEPlanner
 from torchrl_aif.world_model import EnsembleWorldModel
 
-__all__ = ["AIFModelEnv", "EFELoss", "EFEPlanner", "EnsembleModelLoss", "EnsembleWorldModel"]
+__all__ = [
+    "AIFModelEnv",
+    "EFELoss",
+    "EFEPlanner",
+    "EnsembleModelLoss",
+    "EnsembleWorldModel",
+    "PlanDistillationLoss",
+]

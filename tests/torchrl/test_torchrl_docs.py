@@ -35,6 +35,7 @@ def test_public_api():
         "EFEPlanner",
         "EnsembleModelLoss",
         "EnsembleWorldModel",
+        "PlanDistillationLoss",
     ]
     for name in torchrl_aif.__all__:
         assert "Examples:" in getattr(torchrl_aif, name).__doc__
