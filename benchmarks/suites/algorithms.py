@@ -135,8 +135,8 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
         AlgorithmSpec(
             "chi-no-prior",
             "chi",
-            "CHI's mirror descent from the shifted previous plan, no amortised prior (proposal='previous', "
-            "§6.2.5's MPC)",
+            "CHI's mirror descent from the shifted previous plan, no amortised prior and so no terminal "
+            "value (proposal='previous', §6.2.5's MPC)",
             functools.partial(build_chi, fixed=dict(proposal="previous")),
         ),
     )

@@ -145,7 +145,9 @@ class CHI(PlannedActing, SAC):
         ``n_particles`` must be a multiple of ``ensemble_size``.
     :param terminal_value: add SAC's value of the imagined final state, min_i Q_i(s_H, actor mean), after
         the horizon, and discount the imagined rewards by ``gamma`` (the thesis' closing remark on CHI;
-        TD-MPC's practice). Needs ``objective="reward"``.
+        TD-MPC's practice). True needs ``objective="reward"``; the default "auto" turns it on with that
+        objective and a proposal that asks the actor, and off otherwise, so that ``proposal="previous"``
+        stays the planner without SAC (the docs' CHI notes give the measurement).
     :param n_epochs: model training epochs per fit (thesis: 100); the most, with ``patience``.
     :param model_learning_rate: Adam learning rate of the model fits (thesis: 1e-3), or a schedule.
     :param model_batch_size: minibatch size of the model fits.
@@ -250,7 +252,7 @@ class CHI(PlannedActing, SAC):
         proposal: str = "mixture",
         proposal_share: float = 0.9,
         propagation: str = "mean",
-        terminal_value: bool = False,
+        terminal_value: bool | str = "auto",
         n_epochs: int = 100,
         model_learning_rate: float | Schedule = 1e-3,
         model_batch_size: int = 64,

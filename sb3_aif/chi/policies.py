@@ -90,6 +90,39 @@ class ActorMoments(nn.Module):
         return self.mu(latent), self.log_std(latent).clamp(LOG_STD_MIN, LOG_STD_MAX).exp()
 
 
+class CriticValue(nn.Module):
+    """SAC's value of flat states under its actor's mean action, min_i Q_i(s, tanh(mu(s))), from the actor's
+    and the critics' layers alone, the planner's terminal value (``terminal_value``).
+
+    As for :class:`ActorMoments`: SB3's actor and critic hold what :func:`aif_core.precompiled.describe`
+    cannot spell out, so a rollout that called them would be traced in every process; with this module the
+    rollout and its value are one graph kept on disk. The same numbers as :meth:`CHIPolicy.value` (tested).
+
+    :param actor: SAC's actor (:meth:`ActorMoments.reads` it); its layers are shared, not copied.
+    :param critic: SAC's critic, whose features are the flat state; its Q-networks are shared.
+    """
+
+    @staticmethod
+    def reads(actor: Actor, critic: nn.Module) -> bool:
+        """Whether the layers alone give the value: the actor as :meth:`ActorMoments.reads`, and the flat
+        state as the critic's features."""
+        return ActorMoments.reads(actor) and type(critic.features_extractor) is FlattenExtractor
+
+    def __init__(self, actor: Actor, critic: nn.Module) -> None:
+        super().__init__()
+        if not self.reads(actor, critic):
+            raise ValueError(
+                "CriticValue reads an actor without gSDE and a critic whose features are the flat state"
+            )
+        self.latent_pi, self.mu = actor.latent_pi, actor.mu
+        self.q_networks = nn.ModuleList(critic.q_networks)
+
+    def forward(self, states: th.Tensor) -> th.Tensor:
+        """(..., S) float states -> (...) min_i Q_i(s, tanh(mu(s))), as ``CHIPolicy.value`` computes it."""
+        inputs = th.cat([states, th.tanh(self.mu(self.latent_pi(states)))], dim=-1)
+        return th.cat([q_net(inputs) for q_net in self.q_networks], dim=-1).min(dim=-1).values
+
+
 class CHIPolicy(ModelScoring, SACPolicy):
     """SAC's policy (actor and critics, unchanged) holding a probabilistic ensemble, a reward model and a
     mirror-descent planner initialised by the actor (control as hybrid inference, thesis §6.2.3).
@@ -166,7 +199,9 @@ class CHIPolicy(ModelScoring, SACPolicy):
         the shifted previous plan (default 0.9: a tenth from the actor).
     :param propagation: particle propagation, "mixture", "ts" or "mean" (:mod:`aif_core.rollout`).
     :param terminal_value: add ``gamma ** H`` times SAC's value min_i Q_i(s_H, actor mean) of the imagined
-        final state and discount the imagined rewards by ``gamma`` (objective "reward" only).
+        final state and discount the imagined rewards by ``gamma`` (objective "reward" only); "auto": on
+        with the "reward" objective and a proposal that asks the actor, off otherwise (so that "previous"
+        stays the planner without SAC).
     :param gamma: SAC's discount, used with ``terminal_value``.
     :param reward_next_state: the learned reward model scores (s_t, a_t, s_{t+1}) instead of (s_t, a_t).
     :param n_elites: members that predict, the best by held-out error after each fit; None: all.
@@ -217,7 +252,7 @@ class CHIPolicy(ModelScoring, SACPolicy):
         proposal: str = "mixture",
         proposal_share: float = 0.9,
         propagation: str = "mean",
-        terminal_value: bool = False,
+        terminal_value: bool | str = "auto",
         gamma: float = 0.99,
         reward_next_state: bool = True,
         n_elites: int | None = None,
@@ -267,6 +302,10 @@ class CHIPolicy(ModelScoring, SACPolicy):
             raise ValueError(f"proposal_share must be in (0, 1], got {proposal_share}")
         self.proposal = proposal
         self.proposal_share = proposal_share
+        if terminal_value not in (True, False, "auto"):
+            raise ValueError(f"terminal_value must be True, False or 'auto', got {terminal_value!r}")
+        if terminal_value == "auto":
+            terminal_value = self.objective.name == "reward" and proposal != "previous"
         if terminal_value and self.objective.name != "reward":
             raise ValueError(
                 "terminal_value adds SAC's value, a return, to the imagined return: it needs "
@@ -298,6 +337,11 @@ class CHIPolicy(ModelScoring, SACPolicy):
         #: that the actor's layers are not in the state dict twice.
         self.__dict__["prior_policy"] = (
             ActorMoments(self.actor) if ActorMoments.reads(self.actor) else self.policy_moments
+        )
+        #: The terminal value the planner adds (``terminal_value``): the layers alone where they give it, else
+        #: the policy's own method; kept out of the submodules for the same reason.
+        self.__dict__["value_fn"] = (
+            CriticValue(self.actor, self.critic) if CriticValue.reads(self.actor, self.critic) else self.value
         )
         #: Model fits so far: predict plans only once the models were fitted. Not a buffer: SB3 treats every
         #: state-dict tensor as a float weight (its tests perturb them with rand_like), so the count is saved
@@ -405,7 +449,7 @@ class CHIPolicy(ModelScoring, SACPolicy):
         sub_states = states[index]
 
         # With a terminal value the imagined rewards are discounted like SAC's; without, the thesis' sum.
-        discount, value = (self.gamma, self.value) if self.terminal_value else (1.0, None)
+        discount, value = (self.gamma, self.value_fn) if self.terminal_value else (1.0, None)
 
         def score(actions: th.Tensor) -> th.Tensor:
             return self.score_sequences(sub_states, actions, generator, discount, value).score

@@ -15,7 +15,7 @@ import sb3_aif  # noqa: F401  (registers the task ids)
 from aif_core.priors import amortised_prior, squashed_gaussian_moments
 from sb3_aif import CHI
 from sb3_aif.chi import CHIPolicy
-from sb3_aif.chi.policies import ActorMoments
+from sb3_aif.chi.policies import ActorMoments, CriticValue
 from sb3_aif.common.model_learning import replay_transitions
 
 #: Displacement per unit action of the hand-built linear dynamics.
@@ -313,6 +313,17 @@ def test_terminal_value_needs_the_reward_objective():
         linear_policy(terminal_value=True, objective=Objective("feef"))
 
 
+def test_terminal_value_auto_is_on_with_the_reward_objective_and_the_actor_proposal():
+    from aif_core import Objective
+
+    assert linear_policy().terminal_value is True  # the default "auto", objective "reward"
+    assert linear_policy(objective=Objective("feef")).terminal_value is False
+    assert linear_policy(proposal="previous").terminal_value is False  # the planner without SAC
+    assert linear_policy(terminal_value=False).terminal_value is False
+    with pytest.raises(ValueError, match="True, False or 'auto'"):
+        linear_policy(terminal_value="on")
+
+
 def test_no_prior_plans_from_the_shifted_previous_plan_and_never_asks_the_actor():
     a_star = th.tensor([0.5, -0.3])
 
@@ -378,6 +389,26 @@ def test_the_prior_reads_the_actors_layers_alone_with_the_same_numbers():
     with th.no_grad():
         policy.actor.mu.bias.add_(1.0)  # an update in place: the moments follow it
         th.testing.assert_close(moments(states)[0], policy.policy_moments(states)[0], rtol=0, atol=0)
+
+
+def test_the_terminal_value_reads_the_layers_alone_with_the_same_numbers():
+    space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+    policy = CHIPolicy(space, spaces.Box(-1.0, 1.0, (2,), np.float32), lambda _: 1e-3, net_arch=[8, 8])
+    value = policy.value_fn
+    assert isinstance(value, CriticValue)
+    states = th.randn(16, 3, generator=th.Generator().manual_seed(1)) * 3
+    with th.no_grad():
+        th.testing.assert_close(value(states), policy.value(states), rtol=0, atol=0)
+        th.testing.assert_close(value(states.view(4, 4, 3)), policy.value(states).view(4, 4), rtol=0, atol=0)
+    assert not any(key.startswith("value_fn") for key in policy.state_dict())
+    with th.no_grad():
+        policy.critic.qf1[0].bias.add_(1.0)  # updates in place, of a critic and of the actor: followed
+        policy.actor.mu.weight.mul_(2.0)
+        th.testing.assert_close(value(states), policy.value(states), rtol=0, atol=0)
+    sde = CHIPolicy(space, spaces.Box(-1.0, 1.0, (2,), np.float32), lambda _: 1e-3, use_sde=True)
+    assert sde.value_fn == sde.value
+    with pytest.raises(ValueError, match="CriticValue"):
+        CriticValue(sde.actor, sde.critic)
 
 
 def test_under_gsde_the_prior_reads_the_actors_own_distribution():
