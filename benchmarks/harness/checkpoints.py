@@ -5,7 +5,9 @@ A checkpoint is one pickle file beside the job file, ``seed<k>.jsonl.ckpt``, wri
 the old or the new checkpoint, never half of one). It holds:
 
 - the model (SB3's ``save``: weights, optimiser states, step and episode counters, the last observation);
-- the replay buffer (SB3's ``save_replay_buffer``);
+- the replay buffer (SB3's ``save_replay_buffer``), compressed: SB3 allocates all its rows up front (1M by
+  default), and the rows not yet written are zeros, so a checkpoint grows with the steps taken, not the
+  buffer's size;
 - the random states of Python, NumPy, torch (and CUDA), of the model's action space (SB3's warm-up
   samples it) and of the env as it was before its latest reset (:class:`ResetSnapshot`);
 - the job's place in its log (the byte offset of the job file, the episode count, the elapsed wall
@@ -26,6 +28,7 @@ import io
 import os
 import pickle
 import random
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -93,7 +96,8 @@ def save(path: Path, model: BaseAlgorithm, env: ResetSnapshot, place: dict[str, 
     payload = dict(
         model_class=type(model),
         model=model_file.getvalue(),
-        replay_buffer=buffer_file.getvalue(),
+        # Level 1: the zero rows shrink to nothing as at any level, and the written ones barely compress.
+        replay_buffer_zlib=zlib.compress(buffer_file.getvalue(), 1),
         random=_random_states(),
         action_space_rng=copy.deepcopy(model.action_space.np_random),
         env_rng=env.rng_before_reset,
@@ -124,7 +128,11 @@ def load(path: Path, env: ResetSnapshot, device: str) -> tuple[BaseAlgorithm, di
     model = payload["model_class"].load(
         io.BytesIO(payload["model"]), env=env, device=device, force_reset=False
     )
-    model.load_replay_buffer(io.BytesIO(payload["replay_buffer"]))
+    if "replay_buffer_zlib" in payload:
+        buffer = zlib.decompress(payload["replay_buffer_zlib"])
+    else:  # written before the buffer was compressed
+        buffer = payload["replay_buffer"]
+    model.load_replay_buffer(io.BytesIO(buffer))
     obs = env.replay_reset(payload["env_rng"])
     exact = model._last_obs is not None and np.array_equal(np.asarray(model._last_obs)[0], obs)
     if not exact:

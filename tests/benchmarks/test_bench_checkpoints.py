@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import time
+import zlib
 from pathlib import Path
 
 import gymnasium as gym
@@ -127,3 +128,33 @@ def test_a_loaded_checkpoint_continues_as_the_saved_model_would_have(model_class
     # Same actions, so the same rewards and states, in the steps after the checkpoint.
     np.testing.assert_array_equal(loaded.replay_buffer.actions[done], model.replay_buffer.actions[done])
     np.testing.assert_array_equal(loaded.replay_buffer.rewards[done], model.replay_buffer.rewards[done])
+
+
+def test_the_buffer_rows_not_yet_written_cost_nothing(tmp_path):
+    # SB3 allocates every row of the buffer up front; the checkpoint holds the written ones (and the
+    # loaded buffer is the saved one, row for row), and it reads a checkpoint whose buffer is not compressed.
+    import io
+    import pickle
+
+    small, large = (
+        SAC("MlpPolicy", pendulum(), seed=0, buffer_size=n, learning_starts=50) for n in (1000, 200_000)
+    )
+    for model in (small, large):
+        model.learn(2 * EPISODE)
+    paths = {n: tmp_path / f"{n}.ckpt" for n in (1000, 200_000)}
+    for path, model in zip(paths.values(), (small, large), strict=True):
+        checkpoints.save(path, model, model.get_env().envs[0], {})
+    raw = io.BytesIO()
+    large.save_replay_buffer(raw)
+    assert paths[200_000].stat().st_size < paths[1000].stat().st_size + 0.02 * len(raw.getvalue())
+    loaded, _, _ = checkpoints.load(paths[200_000], pendulum(), "cpu")
+    assert loaded.replay_buffer.pos == large.replay_buffer.pos == 2 * EPISODE
+    for name in ("observations", "actions", "rewards", "next_observations", "dones"):
+        np.testing.assert_array_equal(getattr(loaded.replay_buffer, name), getattr(large.replay_buffer, name))
+    with open(paths[1000], "rb") as f:
+        payload = pickle.load(f)
+    payload["replay_buffer"] = zlib.decompress(payload.pop("replay_buffer_zlib"))
+    with open(paths[1000], "wb") as f:
+        pickle.dump(payload, f)
+    old, _, _ = checkpoints.load(paths[1000], pendulum(), "cpu")
+    np.testing.assert_array_equal(old.replay_buffer.actions, small.replay_buffer.actions)
