@@ -15,7 +15,7 @@ from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, TanhN
 
 from torchrl_aif import PlanDistillationLoss  # noqa: E402
 
-SPEC = Bounded(-2.0, 2.0, (2,))
+ACTION_SPEC = Bounded(-2.0, 2.0, (2,))
 
 
 def _stochastic_actor():
@@ -23,7 +23,7 @@ def _stochastic_actor():
     return ProbabilisticActor(
         TensorDictModule(net, ["observation"], ["loc", "scale"]),
         in_keys=["loc", "scale"],
-        spec=SPEC,
+        spec=ACTION_SPEC,
         distribution_class=TanhNormal,
         distribution_kwargs={"low": -2.0, "high": 2.0},
     )
@@ -50,7 +50,7 @@ def _mean_abs_q(critic, obs, action):
 
 class TestPlanDistillationLoss:
     def test_default_keys(self):
-        loss = PlanDistillationLoss(_stochastic_actor(), _critic(), SPEC)
+        loss = PlanDistillationLoss(_stochastic_actor(), _critic(), ACTION_SPEC)
         assert loss.tensor_keys.observation == "observation" and loss.tensor_keys.action == "action"
         assert (loss.tensor_keys.loc, loss.tensor_keys.scale) == ("loc", "scale")
         assert loss.tensor_keys.state_action_value == "state_action_value"
@@ -58,7 +58,7 @@ class TestPlanDistillationLoss:
         assert loss.out_keys == ["loss_distill", "action_error"]
 
     def test_set_keys(self):
-        loss = PlanDistillationLoss(_stochastic_actor(), _critic(), SPEC)
+        loss = PlanDistillationLoss(_stochastic_actor(), _critic(), ACTION_SPEC)
         loss.set_keys(observation="obs")
         assert loss.in_keys == ["obs", "action"]
         with pytest.raises(ValueError, match="not an accepted tensordict key"):
@@ -67,7 +67,7 @@ class TestPlanDistillationLoss:
     def test_nll_against_a_monte_carlo_moment_match(self):
         # Independent of the core's quadrature: the squashed Gaussian's moments by sampling, the NLL by hand.
         actor, critic, batch = _stochastic_actor(), _critic(), _batch()
-        loss = PlanDistillationLoss(actor, critic, SPEC, weight=0.7, loss_type="nll")
+        loss = PlanDistillationLoss(actor, critic, ACTION_SPEC, weight=0.7, loss_type="nll")
         out = loss(batch)
         with th.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             acted = actor(TensorDict({"observation": batch["observation"]}, [64]))
@@ -83,7 +83,7 @@ class TestPlanDistillationLoss:
 
     def test_mse_by_hand_on_a_deterministic_actor(self):
         (actor, net), critic, batch = _deterministic_actor(), _critic(), _batch()
-        out = PlanDistillationLoss(actor, critic, SPEC, weight=0.4, loss_type="mse")(batch)
+        out = PlanDistillationLoss(actor, critic, ACTION_SPEC, weight=0.4, loss_type="mse")(batch)
         with th.no_grad():
             action = 2.0 * th.tanh(net(batch["observation"]))
         error = ((action - batch["action"]) / 2.0).square().mean()
@@ -93,7 +93,7 @@ class TestPlanDistillationLoss:
 
     def test_only_the_actor_learns(self):
         actor, critic = _stochastic_actor(), _critic()
-        loss = PlanDistillationLoss(actor, critic, SPEC)
+        loss = PlanDistillationLoss(actor, critic, ACTION_SPEC)
         assert {id(p) for p in loss.parameters()} == {id(p) for p in actor.parameters()}
         loss(_batch())["loss_distill"].backward()
         assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in actor.parameters())
@@ -103,7 +103,7 @@ class TestPlanDistillationLoss:
     def test_descent_moves_the_actor_onto_the_plans(self, loss_type):
         # The planner always executed (1.0, -1.5) in env units: the actor's deterministic action goes there.
         actor, critic = _stochastic_actor(), _critic()
-        loss = PlanDistillationLoss(actor, critic, SPEC, weight=1.0, loss_type=loss_type)
+        loss = PlanDistillationLoss(actor, critic, ACTION_SPEC, weight=1.0, loss_type=loss_type)
         batch = _batch(128)
         batch["action"] = th.tensor([1.0, -1.5]).expand(128, 2).clone()
         optimiser = th.optim.Adam(loss.parameters(), lr=1e-2)
@@ -118,22 +118,22 @@ class TestPlanDistillationLoss:
     def test_bad_inputs(self):
         actor, critic = _stochastic_actor(), _critic()
         with pytest.raises(ValueError, match="unknown loss_type"):
-            PlanDistillationLoss(actor, critic, SPEC, loss_type="kl")
+            PlanDistillationLoss(actor, critic, ACTION_SPEC, loss_type="kl")
         with pytest.raises(ValueError, match="weight"):
-            PlanDistillationLoss(actor, critic, SPEC, weight=-1.0)
+            PlanDistillationLoss(actor, critic, ACTION_SPEC, weight=-1.0)
         with pytest.raises(ValueError, match="unbounded"):
             PlanDistillationLoss(actor, critic, Unbounded((2,)))
         with pytest.raises(ValueError, match="no entry"):
-            PlanDistillationLoss(actor, critic, Composite(act=SPEC))
+            PlanDistillationLoss(actor, critic, Composite(act=ACTION_SPEC))
         deterministic, _ = _deterministic_actor()
         with pytest.raises(ValueError, match="loss_type='mse'"):
-            PlanDistillationLoss(deterministic, critic, SPEC, loss_type="nll")(_batch())
+            PlanDistillationLoss(deterministic, critic, ACTION_SPEC, loss_type="nll")(_batch())
         with pytest.raises(NotImplementedError, match="no value estimator"):
-            PlanDistillationLoss(actor, critic, SPEC).make_value_estimator()
+            PlanDistillationLoss(actor, critic, ACTION_SPEC).make_value_estimator()
 
     def test_composite_spec_and_batch_dims(self):
         actor, critic = _stochastic_actor(), _critic()
-        loss = PlanDistillationLoss(actor, critic, Composite(action=SPEC))
+        loss = PlanDistillationLoss(actor, critic, Composite(action=ACTION_SPEC))
         batch = TensorDict({"observation": th.randn(4, 5, 3), "action": 4.0 * th.rand(4, 5, 2) - 2.0}, [4, 5])
         flat = batch.reshape(-1)
         th.testing.assert_close(loss(batch)["loss_distill"], loss(flat)["loss_distill"])

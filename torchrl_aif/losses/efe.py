@@ -15,15 +15,15 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase, dispatch
 from tensordict.utils import NestedKey
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators, hold_out_net
 
 from aif_core import Objective, imagine_step
 from aif_core.validation import check_int, warn_pointless
+from torchrl_aif.losses._keyed import KeyedLoss
 from torchrl_aif.world_model import EnsembleWorldModel
 
 
-class EFELoss(LossModule):
+class EFELoss(KeyedLoss):
     """Expected-free-energy loss of an actor on imagined rollouts through the learned world model.
 
     From each start observation of the batch, ``n_particles`` particles are rolled for ``horizon`` steps:
@@ -127,24 +127,10 @@ class EFELoss(LossModule):
         self.objective = objective
         self.horizon = horizon
         self.n_particles = n_particles
-        self._in_keys = None
         self.set_keys(observation=world_model.observation_key)
 
     def _set_in_keys(self) -> None:
         self._in_keys = [self.tensor_keys.observation]
-
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        if self._in_keys is None:
-            self._set_in_keys()
-        return self._in_keys
-
-    @in_keys.setter
-    def in_keys(self, values: list[NestedKey]) -> None:
-        self._in_keys = values
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        self._set_in_keys()
 
     def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams) -> None:
         """Not supported: the loss sums the objective over ``horizon`` imagined steps and has no critic.

@@ -14,15 +14,15 @@ import torch as th
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import dispatch
 from tensordict.utils import NestedKey
-from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators
 
 from aif_core import bootstrap_indices, check_finite, ensemble_loss, reward_loss
 from aif_core.training import LOGVAR_BOUND_WEIGHT
+from torchrl_aif.losses._keyed import KeyedLoss
 from torchrl_aif.world_model import EnsembleWorldModel
 
 
-class EnsembleModelLoss(LossModule):
+class EnsembleModelLoss(KeyedLoss):
     """Trains an :class:`~torchrl_aif.EnsembleWorldModel` on a batch of real transitions.
 
     Returns ``loss_dynamics`` (the members' summed Gaussian NLL of the normalised state delta, plus PETS'
@@ -107,7 +107,6 @@ class EnsembleModelLoss(LossModule):
         self.world_model = world_model
         self.bootstrap = bootstrap
         self.logvar_bound_weight = logvar_bound_weight
-        self._in_keys = None
         # The world model's keys are the data's keys unless set otherwise.
         self.set_keys(
             observation=world_model.observation_key,
@@ -121,23 +120,9 @@ class EnsembleModelLoss(LossModule):
         self._in_keys = [keys.observation, keys.action, keys.next_observation, keys.reward]
 
     @property
-    def in_keys(self) -> list[NestedKey]:
-        if self._in_keys is None:
-            self._set_in_keys()
-        return self._in_keys
-
-    @in_keys.setter
-    def in_keys(self, values: list[NestedKey]) -> None:
-        self._in_keys = values
-
-    @property
     def out_keys(self) -> list[str]:
         keys = ["loss_dynamics", "dynamics_nll"]
         return [*keys, "loss_reward"] if self.world_model.reward_model is not None else keys
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        # No value estimator: only refresh the input keys.
-        self._set_in_keys()
 
     def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams) -> None:
         """Not supported: a model loss fits the world model by maximum likelihood and estimates no value.

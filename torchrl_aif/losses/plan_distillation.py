@@ -17,19 +17,19 @@ from tensordict.nn import TensorDictModuleBase, dispatch
 from tensordict.utils import NestedKey
 from torchrl.data import TensorSpec
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators
 
 from aif_core.distillation import plan_distillation_loss, plan_distillation_nll
 from aif_core.validation import check_nonnegative
 from torchrl_aif._utils import action_bounds
+from torchrl_aif.losses._keyed import KeyedLoss
 
 #: The forms of the loss: the likelihood of the plans under the prior's Gaussian, or the squared error of
 #: its mean action (SB3's ``CHI`` names them alike, ``distill_loss``).
 LOSS_TYPES = ("nll", "mse")
 
 
-class PlanDistillationLoss(LossModule):
+class PlanDistillationLoss(KeyedLoss):
     """Distillation of the planner's actions into its policy prior, to be added to the prior's own loss.
 
     The batch holds observations and the actions the planner executed there (e.g. the replay buffer of a
@@ -141,23 +141,9 @@ class PlanDistillationLoss(LossModule):
         low, high = action_bounds(action_spec, self.tensor_keys.action)
         self.register_buffer("action_low", low.clone())
         self.register_buffer("action_high", high.clone())
-        self._in_keys = None
 
     def _set_in_keys(self) -> None:
         self._in_keys = [self.tensor_keys.observation, self.tensor_keys.action]
-
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        if self._in_keys is None:
-            self._set_in_keys()
-        return self._in_keys
-
-    @in_keys.setter
-    def in_keys(self, values: list[NestedKey]) -> None:
-        self._in_keys = values
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        self._set_in_keys()
 
     def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams) -> None:
         """Not supported: the loss regresses the actor toward the batch's planned actions and estimates no
