@@ -374,9 +374,16 @@ def test_mixture_proposal_follows_the_scores_when_the_prior_is_confidently_wrong
         linear_policy(proposal="mixture", proposal_share=1.5)
 
 
-def test_the_prior_reads_the_actors_layers_alone_with_the_same_numbers():
+def small_policy(**kwargs) -> CHIPolicy:
+    """A CHIPolicy on 3-D states and 2-D actions with SAC's [8, 8] networks."""
     space = spaces.Box(-1.0, 1.0, (3,), np.float32)
-    policy = CHIPolicy(space, spaces.Box(-1.0, 1.0, (2,), np.float32), lambda _: 1e-3, net_arch=[8, 8])
+    return CHIPolicy(
+        space, spaces.Box(-1.0, 1.0, (2,), np.float32), lambda _: 1e-3, net_arch=[8, 8], **kwargs
+    )
+
+
+def test_the_prior_reads_the_actors_layers_alone_with_the_same_numbers():
+    policy = small_policy()
     moments = policy.prior_policy
     assert isinstance(moments, ActorMoments)
     states = th.randn(16, 3, generator=th.Generator().manual_seed(0)) * 3
@@ -392,8 +399,7 @@ def test_the_prior_reads_the_actors_layers_alone_with_the_same_numbers():
 
 
 def test_the_terminal_value_reads_the_layers_alone_with_the_same_numbers():
-    space = spaces.Box(-1.0, 1.0, (3,), np.float32)
-    policy = CHIPolicy(space, spaces.Box(-1.0, 1.0, (2,), np.float32), lambda _: 1e-3, net_arch=[8, 8])
+    policy = small_policy()
     value = policy.value_fn
     assert isinstance(value, CriticValue)
     states = th.randn(16, 3, generator=th.Generator().manual_seed(1)) * 3
@@ -405,7 +411,7 @@ def test_the_terminal_value_reads_the_layers_alone_with_the_same_numbers():
         policy.critic.qf1[0].bias.add_(1.0)  # updates in place, of a critic and of the actor: followed
         policy.actor.mu.weight.mul_(2.0)
         th.testing.assert_close(value(states), policy.value(states), rtol=0, atol=0)
-    sde = CHIPolicy(space, spaces.Box(-1.0, 1.0, (2,), np.float32), lambda _: 1e-3, use_sde=True)
+    sde = small_policy(use_sde=True)
     assert sde.value_fn == sde.value
     with pytest.raises(ValueError, match="CriticValue"):
         CriticValue(sde.actor, sde.critic)
