@@ -17,8 +17,9 @@ only a run that will plan at least :data:`AUTO_COMPILE_PLANS` times.
 Inductor keeps what it compiled on disk (its FX-graph and kernel caches), so a later process with the same
 shapes loads the kernels instead of generating them; on CPU each graph is also kept whole, traced and
 compiled (:mod:`aif_core.precompiled`), so that a later process skips the tracing too. Its cache lives in
-``$TORCHINDUCTOR_CACHE_DIR`` where that is set, else in :func:`default_cache_dir`, under the user's cache
-folder, which outlives a reboot (inductor's own default is the temporary folder). Before its first CPU
+``$TORCHINDUCTOR_CACHE_DIR`` where that names a folder, else in :func:`default_cache_dir`, under the
+user's cache folder, which outlives a reboot (inductor's own default is the temporary folder;
+:func:`use_cache_dir`). Before its first CPU
 kernel, every process also probes which vector instruction sets the C++ compiler can build and load, one
 child Python per set (about 1.5 s on a 2-core machine, more than a warm start); :func:`settle_vec_isa`
 records a probe that passed every set in that folder, so that later processes of the same torch, compiler
@@ -68,6 +69,17 @@ def default_cache_dir() -> str:
     ``$XDG_CACHE_HOME/sb3_aif/torchinductor``, ``~/.cache/sb3_aif/torchinductor`` without it."""
     root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return os.path.join(root, "sb3_aif", "torchinductor")
+
+
+def use_cache_dir() -> None:
+    """Point inductor's caches at :func:`default_cache_dir` unless ``$TORCHINDUCTOR_CACHE_DIR`` names
+    another folder than inductor's own default: importing parts of ``torch._dynamo`` sets the variable to
+    that default in the temporary folder by itself, which is no choice of the user's."""
+    from torch._inductor.runtime.cache_dir_utils import default_cache_dir as inductor_default
+
+    current = os.environ.get("TORCHINDUCTOR_CACHE_DIR")
+    if current is None or os.path.abspath(current) == os.path.abspath(inductor_default()):
+        os.environ["TORCHINDUCTOR_CACHE_DIR"] = default_cache_dir()
 
 
 #: The file of :func:`settle_vec_isa`'s record, in inductor's cache folder.
@@ -307,7 +319,7 @@ class CompiledRollout:
         mode: str | None = None,
         precompiled: bool = True,
     ) -> None:
-        os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", default_cache_dir())
+        use_cache_dir()
         self.backend = backend
         self.mode = mode
         self.precompiled = precompiled

@@ -307,3 +307,27 @@ def test_the_users_vector_isa_choice_stands(vec_isa_probe):
     config.cpp.vec_isa_ok = False
     assert compiled_module.settle_vec_isa() is False
     assert probes == [] and not record.exists() and config.cpp.vec_isa_ok is False
+
+
+def test_the_cache_folder_is_ours_unless_the_user_chose_one(monkeypatch, tmp_path):
+    # Importing parts of torch._dynamo sets $TORCHINDUCTOR_CACHE_DIR to inductor's default by itself: that
+    # counts as unset, while a folder the user named is kept.
+    from torch._inductor.runtime.cache_dir_utils import default_cache_dir as inductor_default
+
+    from aif_core.compiled import default_cache_dir
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    for before in (None, inductor_default()):
+        if before is None:
+            monkeypatch.delenv("TORCHINDUCTOR_CACHE_DIR", raising=False)
+        else:
+            monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", before)
+        CompiledRollout()
+        assert (
+            os.environ["TORCHINDUCTOR_CACHE_DIR"]
+            == default_cache_dir()
+            == str(tmp_path / "sb3_aif" / "torchinductor")
+        )
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "mine"))
+    CompiledRollout()
+    assert os.environ["TORCHINDUCTOR_CACHE_DIR"] == str(tmp_path / "mine")
