@@ -33,6 +33,7 @@ import os
 import platform
 import shutil
 import time
+import types
 import warnings
 import weakref
 from collections.abc import Callable
@@ -216,7 +217,9 @@ class _Compiled:
         # its own guards.
         fast_key = (cpp_wrapper, th.is_grad_enabled(), *map(_argument_key, args))
         chosen = self._chosen.get(fast_key)
-        if chosen is None or any(ref() is not arg for ref, arg in zip(chosen[0], args) if ref is not None):
+        if chosen is None or any(
+            not _same(ref(), arg) for ref, arg in zip(chosen[0], args) if ref is not None
+        ):
             path = None
             if any(isinstance(a, th.Tensor) and a.device.type == "cpu" for a in args):
                 try:
@@ -270,11 +273,14 @@ class _Compiled:
 
 def _argument_key(value: Any) -> Any:
     """What tells apart the calls of :meth:`_Compiled._call_graph_file` cheaply: a tensor's metadata, a
-    constant's value, another object's identity."""
+    constant's value, a bound method's object and function (each attribute access makes a new method
+    object, so its identity would be new at every call), another object's identity."""
     if isinstance(value, th.Tensor):
         return (tuple(value.shape), value.stride(), value.dtype, value.device, value.requires_grad)
     if value is None or isinstance(value, (bool, int, float, str)):
         return (type(value), value)
+    if isinstance(value, types.MethodType):
+        return ("method", id(value.__self__), value.__func__)
     return id(value)
 
 
@@ -284,9 +290,14 @@ def _weak(value: Any) -> Callable[[], Any] | None:
     if isinstance(value, th.Tensor) or value is None or isinstance(value, (bool, int, float, str)):
         return None
     try:
-        return weakref.ref(value)
+        return weakref.WeakMethod(value) if isinstance(value, types.MethodType) else weakref.ref(value)
     except TypeError:  # not weakly referable: keep it alive, so its address stays its own
         return lambda: value
+
+
+def _same(kept: Any, value: Any) -> bool:
+    """Whether ``value`` is the object :func:`_weak` kept: the same object, or the same bound method."""
+    return kept is value or (isinstance(value, types.MethodType) and kept == value)
 
 
 class CompiledRollout:

@@ -136,6 +136,26 @@ def test_caches_turned_off_leave_no_file_and_no_marker(cache_dir):
     assert len(list(cache_dir.glob("member_fixed_rollout-*.bin"))) == 1
 
 
+def test_a_bound_method_argument_is_described_once(cache_dir, monkeypatch):
+    # A method taken from its object anew at each call (a planner's terminal value) is the same argument:
+    # the arguments are described at the first call only, not in the planner's every iteration.
+    from aif_core import precompiled
+
+    class Value:
+        def value(self, states: th.Tensor) -> th.Tensor:
+            return states.sum(-1)
+
+    described = []
+    original = precompiled.precompiled_path
+    monkeypatch.setattr(precompiled, "precompiled_path", lambda *a: described.append(1) or original(*a))
+    ensemble, reward = small_models()
+    holder, rollout, base = Value(), CompiledRollout(), rollout_args(ensemble, reward)[:-1]
+    for _ in range(3):
+        args = (*base, holder.value)
+        th.testing.assert_close(scores(rollout, args), scores(None, args), rtol=1e-5, atol=1e-5)
+    assert len(described) == 1
+
+
 def test_code_that_is_not_one_graph_is_marked_and_runs_compiled_by_the_plain_path(cache_dir):
     def split(x: th.Tensor) -> th.Tensor:
         y = x.sin()
