@@ -17,6 +17,7 @@ spell out (a user's Python function, a hooked module) gets no file: its calls ta
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import enum
 import functools
@@ -25,7 +26,7 @@ import os
 import platform
 import sys
 import types
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -138,12 +139,60 @@ def compile_and_save(
     mode: str | None,
 ) -> Callable[..., Any]:  # fmt: skip
     """``fn`` compiled as one graph for ``args`` and written to ``path`` (atomically: a concurrent reader
-    sees the whole file or none).
+    sees the whole file or none), once the written file has been read back.
 
-    :raises Exception: whatever the compiler raises, e.g. where the code does not trace as one graph.
+    The gradients that the arguments' tensors hold (a trained module's parameters) are set aside while the
+    graph is compiled and written: the file's guards would keep each as a placeholder that cannot be read
+    back, so every later process would compile the graph again. No guard reads a gradient, so the graph
+    stands for the same calls.
+
+    :raises Exception: whatever the compiler raises, e.g. where the code does not trace as one graph, or
+        reading the file back raises (no file is left then).
     """
     compiler = th.compile(fn, backend=backend, mode=mode, dynamic=False, fullgraph=True)
-    compiled = compiler.aot_compile((args, {}))
     path.parent.mkdir(parents=True, exist_ok=True)
-    compiled.save_compiled_function(str(path))
+    written = path.with_name(f".{path.name}.{os.getpid()}")
+    with _gradients_set_aside(args):
+        compiled = compiler.aot_compile((args, {}))
+        compiled.save_compiled_function(str(written))
+    try:
+        load(written, fn)
+        os.replace(written, path)
+    finally:
+        written.unlink(missing_ok=True)
     return compiled
+
+
+@contextlib.contextmanager
+def _gradients_set_aside(args: tuple[Any, ...]) -> Iterator[None]:
+    """Within the block the leaf tensors reachable from ``args`` have no ``.grad``; after it, their own."""
+    held = [(t, t.grad) for t in _tensors(args) if t.is_leaf and t.grad is not None]
+    for tensor, _ in held:
+        tensor.grad = None
+    try:
+        yield
+    finally:
+        for tensor, grad in held:
+            tensor.grad = grad
+
+
+def _tensors(value: Any, seen: set[int] | None = None) -> Iterator[th.Tensor]:
+    """The tensors among ``value``'s contents, walked as :func:`describe` walks them."""
+    seen = set() if seen is None else seen
+    if id(value) in seen:
+        return
+    seen.add(id(value))
+    if isinstance(value, th.Tensor):
+        yield value
+    elif isinstance(value, (tuple, list, set, frozenset)):
+        for item in value:
+            yield from _tensors(item, seen)
+    elif isinstance(value, dict):
+        for item in value.values():
+            yield from _tensors(item, seen)
+    elif isinstance(value, th.nn.Module):
+        for item in vars(value).values():
+            yield from _tensors(item, seen)
+    elif dataclasses.is_dataclass(value) and not isinstance(value, type):
+        for field in dataclasses.fields(value):
+            yield from _tensors(getattr(value, field.name), seen)

@@ -106,6 +106,26 @@ def test_a_later_process_loads_the_graph_instead_of_tracing_it_and_it_follows_th
     assert again.precompiled_loads == 0 and files[0].stat().st_size > len(b"not a graph")
 
 
+def test_a_graph_of_trained_modules_is_read_back_and_their_gradients_are_kept(cache_dir):
+    # A fit leaves each parameter its last gradient; a file whose guards kept them could not be read.
+    ensemble, reward = small_models()
+    args = rollout_args(ensemble, reward)
+    loss = sum(p.square().sum() for p in [*ensemble.parameters(), *reward.parameters()])
+    loss.backward()
+    grads = {name: p.grad.clone() for name, p in [*ensemble.named_parameters(), *reward.named_parameters()]}
+    first = CompiledRollout()
+    th.testing.assert_close(scores(first, args), scores(None, args), rtol=1e-5, atol=1e-5)
+    assert len(list(cache_dir.glob("member_fixed_rollout-*.bin"))) == 1
+    assert not list(cache_dir.glob(".*")) and not list(cache_dir.glob("*.refused"))
+    for name, p in [*ensemble.named_parameters(), *reward.named_parameters()]:
+        th.testing.assert_close(p.grad, grads[name], rtol=0, atol=0)
+
+    th._dynamo.reset()
+    later = CompiledRollout()
+    th.testing.assert_close(scores(later, args), scores(None, args), rtol=1e-5, atol=1e-5)
+    assert later.precompiled_loads == 1
+
+
 def test_what_a_file_cannot_stand_for_takes_the_plain_compiled_path(cache_dir):
     ensemble, reward = small_models()
     shift = th.tensor(0.5)
