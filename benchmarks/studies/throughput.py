@@ -222,6 +222,17 @@ PLANNER_FORMS = {
 }
 
 
+def planner_forms(peak_flops: float, peak_bfloat16_flops: float) -> tuple[dict[str, Any], list[str]]:
+    """The forms of :data:`PLANNER_FORMS` worth timing on a machine with these matmul peaks, and the labels
+    left out: without native bfloat16 matmuls (a bfloat16 peak below the fp32 one; 3% of it on a CPU
+    without AVX-512 BF16 or AMX) a thesis-sized bfloat16 plan takes minutes and says only what the peaks
+    say. The decisions' bfloat16 column still times the cpu profile's agents."""
+    if peak_bfloat16_flops >= peak_flops:
+        return dict(PLANNER_FORMS), []
+    kept = {label: form for label, form in PLANNER_FORMS.items() if form[0].matmul_dtype is None}
+    return kept, [label for label in PLANNER_FORMS if label not in kept]
+
+
 def profile_planner(config: PlannerConfig = PROFILED, device: str = "cpu", rows: int = 15) -> str:
     """torch.profiler's operator table (sorted by self time) of one plan call."""
     from torch.profiler import ProfilerActivity, profile
@@ -564,7 +575,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         th.set_num_threads(threads)
         run: dict[str, Any] = dict(threads=threads, peak=peak_matmul_flops(device=args.device), planners={})
         run["peak_bfloat16"] = peak_matmul_flops(device=args.device, dtype=th.bfloat16)
-        for label, (config, compiled) in PLANNER_FORMS.items():
+        forms, run["skipped"] = planner_forms(run["peak"]["flops"], run["peak_bfloat16"]["flops"])
+        for label, (config, compiled) in forms.items():
             plan = run["planners"][label] = planner_flops(config, device=args.device, compiled=compiled)
             print(
                 f"{threads} threads, {label}: peak {run['peak']['flops'] / 1e9:.1f} GFLOP/s, planner "

@@ -74,6 +74,12 @@ def markdown(result: dict[str, Any]) -> str:
         "The bfloat16 form counts the same FLOPs against the fp32 peak, as the target is stated; the peak of "
         f"bfloat16 matmuls (th.mm of 2048^2) is {', '.join(bf16)}.",
     ]
+    lines += [
+        f"Not timed at {r['threads']} thread(s), whose bfloat16 peak is below the fp32 one (no native "
+        f"bfloat16 matmuls): {'; '.join(r['skipped'])}."
+        for r in result["runs"]
+        if r.get("skipped")
+    ]
     decisions = result["decisions"]
     lines += [
         "",

@@ -138,3 +138,13 @@ def test_baseline_times_run_both_checkouts_in_workers_and_report_the_speedups() 
     page = "\n".join(baseline_lines(dict(agents=[], baseline=base)))
     assert "Against `000000000000`" in page and f"{result['baseline_ms']:.1f}" in page
     assert baseline_lines(dict(agents=[])) == []  # no baseline, no section
+
+
+def test_bfloat16_planner_forms_are_left_out_where_bfloat16_matmuls_are_slower() -> None:
+    from benchmarks.studies.throughput import PLANNER_FORMS, planner_forms
+
+    forms, skipped = planner_forms(peak_flops=90e9, peak_bfloat16_flops=300e9)
+    assert forms == PLANNER_FORMS and skipped == []
+    forms, skipped = planner_forms(peak_flops=90e9, peak_bfloat16_flops=3e9)
+    assert skipped == [label for label in PLANNER_FORMS if "bfloat16" in label] and len(skipped) == 2
+    assert all(config.matmul_dtype is None for config, _ in forms.values()) and len(forms) == 3
