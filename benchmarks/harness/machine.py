@@ -15,16 +15,30 @@ _REPO = Path(__file__).resolve().parents[2]
 
 
 def machine_info() -> dict[str, Any]:
-    """Platform, CPU count, Python and torch versions, and the GPU name when CUDA is available."""
+    """Platform, CPU model and count, Python and torch versions, and the GPU name when CUDA is available."""
     gpu = th.cuda.get_device_name(0) if th.cuda.is_available() else None
     return dict(
         platform=platform.platform(),
-        processor=platform.processor() or platform.machine(),
+        processor=cpu_model(),
         cpu_count=os.cpu_count(),
         python=platform.python_version(),
         torch=th.__version__,
         gpu=gpu,
     )
+
+
+def cpu_model(cpuinfo: str = "/proc/cpuinfo") -> str:
+    """The CPU's model name as Linux lists it in ``cpuinfo`` (two machines with the same kernel and core
+    count may differ in it, and in their speed), else ``platform.processor()`` or the architecture."""
+    try:
+        with open(cpuinfo) as file:
+            for line in file:
+                key, _, value = line.partition(":")
+                if key.strip() == "model name" and value.strip():
+                    return value.strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def commit_info(repo: Path | None = None) -> dict[str, Any] | None:

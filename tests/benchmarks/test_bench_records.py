@@ -138,3 +138,18 @@ def test_commit_info_is_dirty_for_code_changes_but_not_for_result_files(tmp_path
     # Another checkout's (a --baseline of the throughput harness), named explicitly.
     monkeypatch.setattr(machine, "_REPO", tmp_path / "not-a-checkout")
     assert machine.commit_info(tmp_path) == info
+
+
+def test_the_machine_record_names_the_cpu_model(tmp_path):
+    import platform
+
+    from benchmarks.harness.machine import cpu_model, describe_machine, machine_info
+
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nvendor_id\t: Foo\nmodel name\t: Foo CPU 9000 @ 3 GHz\nflags\t: fpu\n")
+    assert cpu_model(str(cpuinfo)) == "Foo CPU 9000 @ 3 GHz"
+    cpuinfo.write_text("processor\t: 0\nmodel name\t: \n")  # no model: the platform's word for it
+    assert cpu_model(str(cpuinfo)) == (platform.processor() or platform.machine())
+    assert cpu_model(str(tmp_path / "absent")) == (platform.processor() or platform.machine())
+    record = machine_info()
+    assert record["processor"] == cpu_model() and f"{record['processor']}, " in describe_machine(record)
