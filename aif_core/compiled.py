@@ -56,11 +56,11 @@ from aif_core.rollout import RolloutState, SequenceScores, member_fixed_rollout,
 CHUNK_BLOCKS = 30
 
 #: ``compile_rollout="auto"`` compiles when a run will make at least this many plans. At the cpu profile's
-#: sizes on one thread a compile with cold caches takes 15-65 s and saves 10-40 ms a plan, repaid after
-#: 1,200-3,500 plans; where the graph is on disk (inductor's caches and :mod:`aif_core.precompiled`'s files)
-#: the first compiled plan of a process takes 1-8 s, repaid after tens to a few hundred plans (the
-#: throughput study's decision table, on a 2-core machine running a second job). A thousand plans sit
-#: between the two:
+#: sizes on one thread a compile with cold caches takes 15-105 s and saves 10-95 ms a plan, repaid after
+#: 800-3,500 plans; where the graph is on disk (inductor's caches and :mod:`aif_core.precompiled`'s files)
+#: the first compiled plan of a process takes under a second, repaid within tens of plans (the throughput
+#: study's decision tables on two 2-core machines, each running a second job). A thousand plans sit near
+#: the first:
 #: a machine's first compile of these shapes may cost some tens of seconds once, every later run gains.
 AUTO_COMPILE_PLANS = 1_000
 

@@ -105,9 +105,10 @@ def _sync(device: th.device) -> None:
 
 
 def peak_matmul_flops(
-    n: int = 2048, repeats: int = 10, device: str = "cpu", dtype: th.dtype = th.float32
+    n: int = 2048, repeats: int = 10, device: str = "cpu", dtype: th.dtype = th.float32, max_s: float = 10.0
 ) -> dict[str, float]:
-    """Best-of-``repeats`` FLOP/s of an n x n matmul in ``dtype`` (2 n^3 FLOPs)."""
+    """Best-of-``repeats`` FLOP/s of an n x n matmul in ``dtype`` (2 n^3 FLOPs), fewer repeats once the timed
+    ones have taken ``max_s`` seconds (a CPU without native bfloat16 matmuls takes a minute for one)."""
     dev = th.device(device)
     a, b = th.randn(n, n, device=dev, dtype=dtype), th.randn(n, n, device=dev, dtype=dtype)
     out = th.empty(n, n, device=dev, dtype=dtype)
@@ -119,6 +120,8 @@ def peak_matmul_flops(
         th.mm(a, b, out=out)
         _sync(dev)
         times.append(time.perf_counter() - start)
+        if sum(times) > max_s:
+            break
     return dict(n=n, best_s=min(times), median_s=float(np.median(times)), flops=2 * n**3 / min(times))
 
 

@@ -67,7 +67,7 @@ def markdown(result: dict[str, Any]) -> str:
                 f"{100 * plan['share_median']:.0f}% (calls: {calls}) |"
             )
     bf16 = [
-        f"{r['peak_bfloat16']['flops'] / 1e9:.0f} GFLOP/s at {r['threads']} thread(s)" for r in result["runs"]
+        f"{r['peak_bfloat16']['flops'] / 1e9:.3g} GFLOP/s at {r['threads']} thread(s)" for r in result["runs"]
     ]
     lines += [
         "",

@@ -148,3 +148,12 @@ def test_bfloat16_planner_forms_are_left_out_where_bfloat16_matmuls_are_slower()
     forms, skipped = planner_forms(peak_flops=90e9, peak_bfloat16_flops=3e9)
     assert skipped == [label for label in PLANNER_FORMS if "bfloat16" in label] and len(skipped) == 2
     assert all(config.matmul_dtype is None for config, _ in forms.values()) and len(forms) == 3
+
+
+def test_the_peak_stops_repeating_once_its_time_is_spent() -> None:
+    from benchmarks.studies.throughput import peak_matmul_flops
+
+    once = peak_matmul_flops(n=64, repeats=5, max_s=0.0)  # one timed call: its best is its median
+    assert once["best_s"] == once["median_s"] and once["flops"] == 2 * 64**3 / once["best_s"]
+    many = peak_matmul_flops(n=64, repeats=5, max_s=60.0)
+    assert many["best_s"] <= many["median_s"] and many["flops"] > 0
