@@ -165,8 +165,11 @@ def compile_and_save(
 
 @contextlib.contextmanager
 def _gradients_set_aside(args: tuple[Any, ...]) -> Iterator[None]:
-    """Within the block the leaf tensors reachable from ``args`` have no ``.grad``; after it, their own."""
-    held = [(t, t.grad) for t in _tensors(args) if t.is_leaf and t.grad is not None]
+    """Within the block the arguments' parameters (those of the modules among them) and leaf tensors have no
+    ``.grad``; after it, their own. Gradients held deeper (a module inside a container) stay, and the file's
+    read-back refuses a file that they would spoil."""
+    tensors = [t for a in args for t in (a.parameters() if isinstance(a, th.nn.Module) else [a])]
+    held = [(t, t.grad) for t in tensors if isinstance(t, th.Tensor) and t.is_leaf and t.grad is not None]
     for tensor, _ in held:
         tensor.grad = None
     try:
@@ -174,25 +177,3 @@ def _gradients_set_aside(args: tuple[Any, ...]) -> Iterator[None]:
     finally:
         for tensor, grad in held:
             tensor.grad = grad
-
-
-def _tensors(value: Any, seen: set[int] | None = None) -> Iterator[th.Tensor]:
-    """The tensors among ``value``'s contents, walked as :func:`describe` walks them."""
-    seen = set() if seen is None else seen
-    if id(value) in seen:
-        return
-    seen.add(id(value))
-    if isinstance(value, th.Tensor):
-        yield value
-    elif isinstance(value, (tuple, list, set, frozenset)):
-        for item in value:
-            yield from _tensors(item, seen)
-    elif isinstance(value, dict):
-        for item in value.values():
-            yield from _tensors(item, seen)
-    elif isinstance(value, th.nn.Module):
-        for item in vars(value).values():
-            yield from _tensors(item, seen)
-    elif dataclasses.is_dataclass(value) and not isinstance(value, type):
-        for field in dataclasses.fields(value):
-            yield from _tensors(getattr(value, field.name), seen)

@@ -95,7 +95,7 @@ class AIF(PlannedActing, OffPolicyAlgorithm):
         once compiled. True: always; False: never; "auto": from the first ``learn`` by whose end the model
         will have planned :data:`aif_core.compiled.AUTO_COMPILE_PLANS` times (about the plans that repay a
         compile with cold caches at the cpu profile's sizes; never for the mixture, which has no compiled
-        form). Compiling takes 15-65 s at the first plan; a later process loads the compiled graph from
+        form). Compiling takes 15-105 s at the first plan; a later process loads the compiled graph from
         disk in about a second (the docs' performance guide has the measurements and the cache's place).
         Falls back to the eager rollout, with a warning, where compilation is unavailable.
     :param matmul_dtype: ``"bfloat16"`` or ``"float16"``: the planner's matmuls (ensemble and learned

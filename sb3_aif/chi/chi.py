@@ -166,7 +166,7 @@ class CHI(PlannedActing, SAC):
         compiled. True: always; False: never; "auto": from the first ``learn`` by whose end the model will
         have planned :data:`aif_core.compiled.AUTO_COMPILE_PLANS` times (about the plans that repay a compile
         with cold caches at the cpu profile's sizes; never for the mixture, which has no compiled form).
-        Compiling takes 15-65 s at the first plan; a later process loads both graphs from disk, a first plan
+        Compiling takes 15-105 s at the first plan; a later process loads both graphs from disk, a first plan
         of about a second (the prior's file needs an actor without gSDE on flat states,
         :class:`sb3_aif.chi.policies.ActorMoments`; the docs' performance guide has the measurements and
         the cache's place). Each falls back to its eager form, with a warning, where compilation is
