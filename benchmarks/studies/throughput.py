@@ -65,6 +65,7 @@ from benchmarks.harness.machine import (
 from benchmarks.harness.runners import REPO
 from benchmarks.harness.store import now, write_report
 from benchmarks.studies.agent_timing import CheckoutPlans, benchmark_agent, first_plan, plan_seconds
+from benchmarks.studies.matmul_floor import floor_seconds, recorded_products
 from benchmarks.studies.throughput_report import PEAK_TARGET, markdown
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
@@ -286,7 +287,9 @@ def decision_times(
     compiled plan of a fresh process whose on-disk caches hold these shapes (this process fills them).
     ``flops`` counts the matmuls of one plan (:func:`decision_flops`) and ``peak_flops`` is the fp32 matmul
     peak (:func:`peak_matmul_flops`) measured on the same thread just before the timed plans, so that the
-    share of the peak a compiled plan reaches is a ratio of two numbers of this run.
+    share of the peak a compiled plan reaches is a ratio of two numbers of this run. ``floor_ms`` is the
+    same plan's products alone, replayed back to back at their shapes
+    (:mod:`benchmarks.studies.matmul_floor`), timed beside that peak: no plan of these sizes beats it.
     """
     policy, obs, env = benchmark_agent(algorithm, task, profile, device)
 
@@ -304,6 +307,8 @@ def decision_times(
     policy.compiled_rollout = CompiledRollout()
     plan_seconds(policy, obs)  # compiles (or loads) in this process
     peak = peak_matmul_flops(device=device)["flops"]
+    products = recorded_products(policy, obs)
+    floor_s = floor_seconds(products, device=device)
     eager, compiled, low = [], [], []
     for _ in range(plans):
         rollout, policy.compiled_rollout = policy.compiled_rollout, None
@@ -327,6 +332,9 @@ def decision_times(
         flops=flops,
         peak_flops=peak,
         compiled_peak_share=flops / (compiled_ms / 1e3) / peak,
+        floor_ms=1e3 * floor_s,
+        floor_flops=sum(p.flops for p in products),
+        floor_peak_share=sum(p.flops for p in products) / floor_s / peak,
         bfloat16_ms=bfloat16_ms,
         bfloat16_speedup=eager_ms / bfloat16_ms,
         compile_s=compile_s,
@@ -395,10 +403,14 @@ def decision_parts(
     reached, so no reward-model matmuls); interleaved, so that a drifting machine load hits all three
     alike. The differences are the parts' costs: ``probe_ms`` (every member on one probe state per
     candidate and the information gain), ``reward_ms`` (the learned reward model) and ``particles_ms``
-    (what is left: each member on its own particles, and the planner).
+    (what is left: each member on its own particles, and the planner). A fourth variant, the full agent
+    with the ensemble's activation replaced by the identity, gives ``activation_ms``: the passes of that
+    activation over every hidden layer's outputs, particles' and probe rows' alike (a part of the first and
+    last costs above).
     """
     policy, obs, env = benchmark_agent(algorithm, task, profile, device)
     objective, reward_fn = policy.objective, policy.reward_fn
+    activation = policy.ensemble.activation
     without_probe = replace(objective, info_weight=0.0)
 
     def free_reward(states: th.Tensor, actions: th.Tensor, next_states: th.Tensor) -> th.Tensor:
@@ -411,10 +423,18 @@ def decision_parts(
 
         return plan
 
+    def linear_ensemble() -> float:
+        policy.ensemble.activation = th.nn.Identity()
+        try:
+            return variant(objective, reward_fn)()
+        finally:
+            policy.ensemble.activation = activation
+
     variants = {
         "full": variant(objective, reward_fn),
         "no_probe": variant(without_probe, reward_fn),
         "particles": variant(without_probe, free_reward),
+        "no_activation": linear_ensemble,
     }
     try:
         ms = _interleaved_ms(variants, plans, warm_up=True)
@@ -429,6 +449,8 @@ def decision_parts(
         probe_ms=ms["full"] - ms["no_probe"],
         reward_ms=ms["no_probe"] - ms["particles"],
         particles_ms=ms["particles"],
+        activation=type(activation).__name__,
+        activation_ms=ms["full"] - ms["no_activation"],
     )
 
 

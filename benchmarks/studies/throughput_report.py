@@ -14,6 +14,29 @@ PEAK_TARGET, SHARE_TARGET = 0.70, 0.90
 DECISION_PEAK_TARGET = 0.60
 
 
+def floor_lines(decisions: dict[str, Any]) -> list[str]:
+    """The report's lines on each decision's matmul floor (none in a result written without it)."""
+    agents = [d for d in decisions["agents"] if "floor_ms" in d]
+    if not agents:
+        return []
+    lines = [
+        "",
+        "The plan's matmuls alone (recorded from an eager plan, replayed back to back at their shapes and "
+        "strides, best of 10; `matmul_floor`): the floor of any plan of these sizes, and how far the "
+        "compiled plan is above it.",
+        "",
+        "| agent | task | matmuls alone: ms / plan | their share of the 1-thread fp32 peak | "
+        "compiled ms / plan | compiled / matmuls alone |",
+        "|---|---|---|---|---|---|",
+    ]
+    for d in agents:
+        lines.append(
+            f"| {d['algorithm']} | {d['task']} | {d['floor_ms']:.1f} | {100 * d['floor_peak_share']:.0f}% | "
+            f"{d['compiled_ms']:.1f} | {d['compiled_ms'] / d['floor_ms']:.2f} |"
+        )
+    return lines
+
+
 def baseline_lines(decisions: dict[str, Any]) -> list[str]:
     """The report's lines on the decisions against a baseline checkout (none without one)."""
     if "baseline" not in decisions:
@@ -112,6 +135,7 @@ def markdown(result: dict[str, Any]) -> str:
         "The share divides the compiled plan's FLOP/s by the 1-thread fp32 peak (th.mm of 2048^2) "
         "measured just before that agent's timed plans.",
     ]
+    lines += floor_lines(decisions)
     lines += baseline_lines(decisions)
     parts = result["decision_parts"]
     lines += [
@@ -119,17 +143,21 @@ def markdown(result: dict[str, Any]) -> str:
         f"## Where an AIF decision's time goes ({parts[0]['plans']} interleaved eager plans each, 1 thread)",
         "",
         "Differences of three variants of the agent: without its epistemic term, then also with a reward "
-        "that costs nothing (`decision_parts`).",
+        "that costs nothing (`decision_parts`). The last column is a fourth variant, the full agent with the "
+        "ensemble's activation replaced by the identity: the activation's passes, particles' and probe rows' "
+        "alike, a part of the first and third columns.",
         "",
         "| task | ms / plan | each member on its own particles, and the planner | learned reward model | "
-        "probe states and information gain |",
-        "|---|---|---|---|---|",
+        "probe states and information gain | the ensemble's activation |",
+        "|---|---|---|---|---|---|",
     ]
     for d in parts:
-        shares = [
-            f"{d[key]:.1f} ms ({100 * d[key] / d['full_ms']:.0f}%)"
-            for key in ("particles_ms", "reward_ms", "probe_ms")
-        ]
+        keys = ["particles_ms", "reward_ms", "probe_ms"] + ["activation_ms"] * ("activation_ms" in d)
+        shares = [f"{d[key]:.1f} ms ({100 * d[key] / d['full_ms']:.0f}%)" for key in keys]
+        if "activation_ms" in d:
+            shares[-1] = f"{d['activation']}: {shares[-1]}"
+        else:
+            shares.append("-")
         lines.append(f"| {d['task']} | {d['full_ms']:.1f} | " + " | ".join(shares) + " |")
     lines += [
         "",

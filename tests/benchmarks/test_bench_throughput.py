@@ -82,6 +82,34 @@ def test_a_decisions_flops_are_those_of_its_models_at_the_planners_sizes(one_thr
     assert policy.compiled_rollout is None  # counted on the eager plan, the policy's rollout restored
 
 
+def test_the_recorded_products_of_a_plan_are_those_flopcountermode_counts(one_thread) -> None:
+    from benchmarks.studies.agent_timing import benchmark_agent
+    from benchmarks.studies.matmul_floor import recorded_products
+    from benchmarks.studies.throughput import decision_flops
+
+    policy, obs, env = benchmark_agent("aif", "half_cheetah_run", "test", "cpu")
+    env.close()
+    products = recorded_products(policy, obs)
+    assert sum(p.flops for p in products) == decision_flops(policy, obs)
+    # The ensemble's layers are batched over its members, the reward model's are nn.Linear's.
+    assert {len(p.a_shape) for p in products} == {2, 3}
+    assert policy.compiled_rollout is None
+
+
+def test_a_recorded_product_keeps_its_factors_shapes_and_strides() -> None:
+    from benchmarks.studies.matmul_floor import _Recorder, floor_seconds
+
+    layer, x, w = th.nn.Linear(4, 5), th.randn(3, 4), th.randn(2, 4, 6)
+    with _Recorder() as recorder:
+        layer(x)  # addmm(bias, x, weight.T)
+        th.bmm(w.transpose(1, 2), th.randn(2, 4, 7))
+    linear, batched = recorder.products
+    assert (linear.a_shape, linear.b_shape, linear.b_stride) == ((3, 4), (4, 5), (1, 4))
+    assert (batched.a_shape, batched.a_stride, batched.b_shape) == ((2, 6, 4), (24, 1, 6), (2, 4, 7))
+    assert linear.flops == 2 * 3 * 4 * 5 and batched.flops == 2 * 2 * 6 * 4 * 7
+    assert floor_seconds(recorder.products, repeats=2) > 0
+
+
 def test_a_first_plan_compiles_into_the_cache_folder_it_is_given(tmp_path) -> None:
     # The study's cold compile runs in a fresh process with an empty cache folder: that process must use
     # it (its graph file lands there), and an eager first plan must leave it empty.
@@ -113,6 +141,9 @@ def test_decision_times_compare_eager_and_compiled_plans_of_a_benchmark_agent(on
     )
     saved = result["eager_ms"] - result["compiled_ms"]
     assert (result["break_even_plans"] is None) == (saved <= 0)
+    # The products alone are a part of the eager plan, with the same count of FLOPs.
+    assert 0 < result["floor_ms"] < result["eager_ms"] and result["floor_flops"] == result["flops"]
+    assert result["floor_peak_share"] == result["flops"] / (result["floor_ms"] / 1e3) / result["peak_flops"]
 
 
 def test_decision_parts_split_an_aif_decision_into_particles_reward_and_probe(one_thread) -> None:
@@ -122,6 +153,7 @@ def test_decision_parts_split_an_aif_decision_into_particles_reward_and_probe(on
     parts = result["particles_ms"] + result["reward_ms"] + result["probe_ms"]
     assert abs(parts - result["full_ms"]) < 1e-6 * result["full_ms"]
     assert result["particles_ms"] > 0 and result["full_ms"] > 0
+    assert result["activation"] == "SiLU" and result["activation_ms"] < result["full_ms"]
 
 
 def test_baseline_times_run_both_checkouts_in_workers_and_report_the_speedups() -> None:
