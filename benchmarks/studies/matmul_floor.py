@@ -67,14 +67,20 @@ def recorded_products(policy: Any, obs: th.Tensor) -> list[Product]:
 
 def floor_seconds(products: list[Product], device: str = "cpu", repeats: int = 10) -> float:
     """Best of ``repeats`` runs of ``products`` back to back, each into a preallocated output, on factors of
-    the recorded shapes and strides (random values: a product's time does not depend on them)."""
+    the recorded shapes and strides (random values: a product's time does not depend on them).
+
+    Products of one shape share their factors and output, so that the replay's memory is no larger than
+    the plan's (where a layer reads what the one before it wrote, still in cache): independent tensors for
+    each of a plan's thousand products would stream them from memory, slower than the plan itself.
+    """
     dev = th.device(device)
-    calls = []
-    for p in products:
+    tensors: dict[Product, tuple[Any, th.Tensor, th.Tensor, th.Tensor]] = {}
+    for p in dict.fromkeys(products):
         a = _strided_normal(p.a_shape, p.a_stride, p.dtype, dev)
         b = _strided_normal(p.b_shape, p.b_stride, p.dtype, dev)
         fn = th.bmm if a.dim() == 3 else th.mm
-        calls.append((fn, a, b, fn(a, b)))
+        tensors[p] = (fn, a, b, fn(a, b))
+    calls = [tensors[p] for p in products]
     times = []
     for _ in range(repeats + 1):  # the first run warms the kernels and caches up; it is not counted
         if dev.type == "cuda":
