@@ -57,7 +57,7 @@ CHUNK_BLOCKS = 30
 
 #: ``compile_rollout="auto"`` compiles when a run will make at least this many plans. At the cpu profile's
 #: sizes on one thread a compile with cold caches takes 15-105 s and saves 10-95 ms a plan, repaid after
-#: 800-3,500 plans; where the graph is on disk (inductor's caches and :mod:`aif_core.precompiled`'s files)
+#: 600-3,500 plans; where the graph is on disk (inductor's caches and :mod:`aif_core.precompiled`'s files)
 #: the first compiled plan of a process takes under a second, repaid within tens of plans (the throughput
 #: study's decision tables on two 2-core machines, each running a second job). A thousand plans sit near
 #: the first:
