@@ -251,6 +251,53 @@ def profile_planner(config: PlannerConfig = PROFILED, device: str = "cpu", rows:
     return prof.key_averages().table(sort_by=sort, row_limit=rows)
 
 
+def profile_decision(
+    algorithm: str = "aif",
+    task: str = "half_cheetah_run",
+    profile: str = "cpu",
+    plans: int = 5,
+    rows: int = 15,
+) -> dict[str, Any]:
+    """Where a compiled decision's time goes, kernel by kernel: torch.profiler over ``plans`` plans of the
+    benchmark agent, its rollout compiled with inductor's kernel profiling on (each generated C++ kernel
+    then reports itself; the matmuls are the ``aoti_torch_cpu_*mm*`` calls). The graph is compiled afresh,
+    with inductor's caches and the on-disk graph files off, so that it neither loads an unprofiled graph
+    nor leaves its profiled one for a later run.
+
+    :return: ``table``, the profiler's table sorted by self time, and ``matmul_share``, the matmul calls'
+        share of the total self time.
+    """
+    from torch._inductor import config
+    from torch.profiler import ProfilerActivity
+    from torch.profiler import profile as profiler
+
+    policy, obs, env = benchmark_agent(algorithm, task, profile, "cpu")
+    env.close()
+    policy.compiled_rollout = CompiledRollout(precompiled=False)
+    with config.patch({"cpp.enable_kernel_profile": True, "force_disable_caches": True}):
+        for _ in range(2):  # compiles, then warms up
+            policy.plan(obs)
+        with profiler(activities=[ProfilerActivity.CPU]) as prof:
+            for _ in range(plans):
+                policy.plan(obs)
+    events = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in events)
+    matmuls = sum(e.self_cpu_time_total for e in events if _is_matmul_call(e.key))
+    return dict(
+        algorithm=algorithm,
+        task=task,
+        plans=plans,
+        matmul_share=matmuls / total,
+        table=events.table(sort_by="self_cpu_time_total", row_limit=rows, max_name_column_width=70),
+    )
+
+
+def _is_matmul_call(name: str) -> bool:
+    """Whether a profiler row of a compiled graph is a matmul (inductor's C++ wrapper calls aten's
+    ``bmm_out``, ``mm_out``, ``addmm_out`` ... as ``aoti_torch_cpu_<op>``)."""
+    return name.startswith("aoti_torch_cpu_") and "mm" in name
+
+
 #: (algorithm, task) pairs of :func:`decision_times`: the cpu profile's planners, dense and sparse tasks;
 #: CHI beside its planner without the prior at the same candidates (what the prior's rollout costs).
 DECISION_AGENTS = (
@@ -625,6 +672,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         speed = f"{d['speedup']:.2f}x compiled, {d['compile_s']:.0f} s to compile"
         print(f"{d['algorithm']} on {d['task']}: {speed}", flush=True)
     result["decision_parts"] = [decision_parts("aif", task, device=args.device) for task in PARTS_TASKS]
+    if args.device == "cpu":  # inductor's kernel profiling is a CPU option
+        result["decision_profile"] = profile_decision()
     for d in result["decision_parts"]:
         probe = f"probe and information gain {d['probe_ms']:.0f} of {d['full_ms']:.0f} ms"
         print(f"aif on {d['task']}: {probe}", flush=True)

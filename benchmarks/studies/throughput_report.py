@@ -194,6 +194,20 @@ def markdown(result: dict[str, Any]) -> str:
                 "```",
                 "",
             ]
+    if "decision_profile" in result:
+        d = result["decision_profile"]
+        lines += [
+            f"## Where a compiled {d['algorithm']} decision's time goes ({d['task']}, 1 thread; "
+            f"torch.profiler over {d['plans']} plans, inductor's kernel profiling on)",
+            "",
+            f"The matmul calls (`aoti_torch_cpu_*mm*`) take {100 * d['matmul_share']:.0f}% of the self time; "
+            "each `graph_*_cpp_fused_*` row is one generated C++ kernel, named by the operators it fuses.",
+            "",
+            "```",
+            d["table"],
+            "```",
+            "",
+        ]
     return "\n".join(lines)
 
 

@@ -110,6 +110,14 @@ def test_a_recorded_product_keeps_its_factors_shapes_and_strides() -> None:
     assert floor_seconds(recorder.products, repeats=2) > 0
 
 
+def test_a_compiled_decisions_kernel_profile_names_its_matmuls_and_fused_kernels(one_thread) -> None:
+    from benchmarks.studies.throughput import profile_decision
+
+    result = profile_decision("aif", "mountain_car", profile="test", plans=2, rows=200)
+    assert "aoti_torch_cpu_bmm_out" in result["table"] and "cpp_fused" in result["table"]
+    assert 0 < result["matmul_share"] < 1
+
+
 def test_a_first_plan_compiles_into_the_cache_folder_it_is_given(tmp_path) -> None:
     # The study's cold compile runs in a fresh process with an empty cache folder: that process must use
     # it (its graph file lands there), and an eager first plan must leave it empty.
