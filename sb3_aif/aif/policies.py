@@ -58,8 +58,10 @@ class AIFPolicy(ModelScoring, BasePolicy):
 
     ``predict(obs, deterministic=False)`` (used while learning) warm-starts each plan from the previous
     one shifted by a step and draws candidates from torch's global generator, which SB3 seeds.
-    ``predict(obs, deterministic=True)`` plans from scratch with a fixed-seed generator, so the action is a
-    function of the observation and the weights alone.
+    ``predict(obs, state, episode_start, deterministic=True)`` warm-starts from the plan in ``state`` (the
+    second output of the previous such call; zeros where it is None or ``episode_start`` is true) and
+    draws from a fixed-seed generator, so the action is a function of the observation, the state and the
+    weights alone (:meth:`~sb3_aif.common.planning.ModelScoring.predict`).
 
     :param observation_space: 1-D Box of states.
     :param action_space: bounded Box of any shape; the planner works in SB3's scaled space [-1, 1]^A of

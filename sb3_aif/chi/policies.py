@@ -131,8 +131,10 @@ class CHIPolicy(ModelScoring, SACPolicy):
 
     - ``deterministic=False`` (used while learning) draws the planner's candidates from torch's global
       generator, which SB3 seeds;
-    - ``deterministic=True`` draws them from a fixed-seed generator, so the action is a function of the
-      observation and the weights alone, also after save/load.
+    - ``deterministic=True`` draws them from a fixed-seed generator and takes the previous plan (the
+      mixture proposal's second source) from ``predict``'s ``state``, so the action is a function of the
+      observation, the state and the weights alone, also after save/load
+      (:meth:`~sb3_aif.common.planning.ModelScoring.predict`).
 
     The amortised prior itself is deterministic: the actor's mean action is propagated through the mean of
     the ensemble's mixture prediction (:func:`aif_core.priors.amortised_prior`). Set ``use_planner=False``

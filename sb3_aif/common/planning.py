@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import Any
 
+import numpy as np
 import torch as th
 
 from aif_core import (
@@ -20,7 +21,7 @@ from aif_core import (
 )
 from aif_core.rollout import SequenceScores, ValueFn, resolve_particles
 
-#: Seed of the generator behind ``predict(..., deterministic=True)``: the same observation and weights
+#: Seed of the generator behind ``predict(..., deterministic=True)``: the same observation, state and weights
 #: always give the same action, also after save/load.
 DETERMINISTIC_SEED = 0
 
@@ -131,23 +132,83 @@ class ModelScoring:
             self.propagation, discount, terminal_value, self.compiled_rollout, self.matmul_dtype,
         )  # fmt: skip
 
-    #: The last plan's mean shifted by a step, per env, the next plan's initial mean (None: none yet).
+    #: The last learning-time plan's mean shifted by a step, per env, the next one's initial mean (None:
+    #: none yet).
     _warm_start: th.Tensor | None = None
+    #: While a deterministic ``predict`` runs: the warm start it was given (from its ``state``), then the
+    #: plan it returns as the next ``state``.
+    _given_start: th.Tensor | None = None
+    _kept_plan: th.Tensor | None = None
+
+    def predict(
+        self,
+        observation: Any,
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """SB3's ``predict``; a deterministic plan warm-starts from ``state`` as a recurrent policy's does.
+
+        Learning-time plans (``deterministic=False``) warm-start from the policy's own previous plan. A
+        deterministic plan starts from the plan in ``state``, the second output of the previous
+        deterministic ``predict``: its (n_envs, H, A) mean shifted by a step, as a 1-tuple. It starts from
+        zeros where ``state`` is None or ``episode_start`` is true, so that the action is a function of the
+        observation, the state and the weights alone. SB3's ``evaluate_policy`` (and so ``EvalCallback``)
+        passes both along, so its episodes plan as the learning ones do.
+        """
+        if not deterministic:
+            return super().predict(observation, state, episode_start, deterministic)
+        self._given_start = self._start_from(state, episode_start)
+        self._kept_plan = None
+        try:
+            actions, _ = super().predict(observation, state, episode_start, deterministic)
+            kept = self._kept_plan
+        finally:
+            self._given_start = self._kept_plan = None
+        return actions, None if kept is None else (kept.cpu().numpy(),)
+
+    def _start_from(
+        self, state: tuple[np.ndarray, ...] | None, episode_start: np.ndarray | None
+    ) -> th.Tensor | None:
+        """The warm start in a deterministic ``predict``'s ``state``, zero where ``episode_start``; None
+        without a state. ``ValueError`` for a state that is not one this policy returned."""
+        if state is None:
+            return None
+        shape = (self.planner.horizon, self.planner.action_dim)
+        if not (isinstance(state, tuple) and len(state) == 1 and np.shape(state[0])[1:] == shape):
+            raise ValueError(
+                f"state must be the second output of this policy's deterministic predict, a 1-tuple of an "
+                f"(n_envs, {shape[0]}, {shape[1]}) plan, or None; got {type(state).__name__}"
+            )
+        start = th.as_tensor(np.array(state[0], dtype=np.float32), device=self.device)
+        if episode_start is not None:
+            start[th.as_tensor(np.asarray(episode_start, dtype=bool).reshape(-1), device=self.device)] = 0.0
+        return start
 
     def warm_started(
         self, planner: SequencePlanner, n_batch: int, device: th.device, deterministic: bool
     ) -> tuple[th.Tensor, th.Tensor]:
         """The planner's prior-free initial q (:meth:`aif_core.SequencePlanner.initial`) with its mean
-        replaced by the warm start: the previous plan shifted by a step (zeros after an episode's end).
-        Deterministic plans start from zeros, so that they depend on the observation alone."""
+        replaced by the warm start, the previous plan shifted by a step (zeros after an episode's end): for
+        learning-time plans the policy's own, for deterministic ones the one ``predict`` was given."""
         mean, std = planner.initial(n_batch, device)
-        if not deterministic and self._warm_start is not None and self._warm_start.shape[0] == n_batch:
+        if deterministic and self._given_start is not None:
+            if self._given_start.shape[0] != n_batch:
+                raise ValueError(
+                    f"state holds the plans of {self._given_start.shape[0]} envs, the observation "
+                    f"{n_batch}: pass the state that predict returned for these envs"
+                )
+            mean = self._given_start.to(device)
+        elif not deterministic and self._warm_start is not None and self._warm_start.shape[0] == n_batch:
             mean = self._warm_start
         return mean, std
 
     def keep_plan(self, plan_mean: th.Tensor, deterministic: bool) -> None:
-        """Keep a learning-time plan's (B, H, A) mean, shifted by a step, as the next warm start."""
-        if not deterministic:
+        """Keep a plan's (B, H, A) mean, shifted by a step, as the next warm start: a learning-time plan's
+        in the policy, a deterministic one's for ``predict`` to return as its state."""
+        if deterministic:
+            self._kept_plan = shift_plan(plan_mean)
+        else:
             self._warm_start = shift_plan(plan_mean)
 
     def reset_plans(self, mask: th.Tensor | None = None) -> None:

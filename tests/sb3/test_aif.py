@@ -74,6 +74,56 @@ def test_save_load_gives_identical_deterministic_predictions(tmp_path):
     np.testing.assert_allclose(policy.predict(obs, deterministic=True)[0], before, atol=1e-6)
 
 
+def test_a_deterministic_plan_warm_starts_from_the_state_predict_returned():
+    env = pendulum()
+    model = AIF("MlpPolicy", env, seed=1, **TINY)
+    model.learn(70)
+    obs = np.stack([env.observation_space.sample() for _ in range(2)])
+    learning_start = model.policy._warm_start.clone()
+    cold, state = model.predict(obs, deterministic=True)
+    assert isinstance(state, tuple) and state[0].shape == (2, TINY["horizon"], 1)
+    assert np.all(state[0][:, -1] == 0)  # the plan shifted by a step, a zero step appended
+    warm, _ = model.predict(obs, state=state, deterministic=True)
+    assert not np.array_equal(warm, cold)  # the state is read
+    np.testing.assert_array_equal(warm, model.predict(obs, state=state, deterministic=True)[0])
+    # An episode's start plans from zeros, env by env.
+    restarted, _ = model.predict(obs, state=state, episode_start=np.array([True, True]), deterministic=True)
+    np.testing.assert_array_equal(restarted, cold)
+    mixed, _ = model.predict(obs, state=state, episode_start=np.array([True, False]), deterministic=True)
+    np.testing.assert_array_equal(mixed, np.stack([cold[0], warm[1]]))
+    assert th.equal(model.policy._warm_start, learning_start)  # the learning-time warm start is apart
+    with pytest.raises(ValueError, match="second output"):
+        model.predict(obs, state=(np.zeros((2, 3)),), deterministic=True)
+    with pytest.raises(ValueError, match="plans of 2 envs"):
+        model.predict(obs[:1], state=state, deterministic=True)
+
+
+def test_evaluate_policy_plans_each_step_from_the_one_before():
+    # SB3's evaluate_policy (and EvalCallback) threads predict's state through an episode and flags its
+    # start: its return is that of this loop, not of plans that start cold at every step.
+    model = AIF("MlpPolicy", pendulum(), seed=2, **TINY)
+    model.learn(70)
+
+    def episode_return(thread_state: bool) -> float:
+        env = pendulum(20)
+        obs, _ = env.reset(seed=5)
+        state, total, done = None, 0.0, False
+        while not done:
+            action, next_state = model.predict(obs[None], state=state, deterministic=True)
+            state = next_state if thread_state else None
+            obs, reward, terminated, truncated, _ = env.step(action[0])
+            total, done = total + float(reward), terminated or truncated
+        return total
+
+    eval_env = make_vec_env(lambda: pendulum(20), n_envs=1)
+    eval_env.seed(5)
+    returns, _ = evaluate_policy(
+        model, eval_env, n_eval_episodes=1, deterministic=True, return_episode_rewards=True
+    )
+    assert returns[0] == pytest.approx(episode_return(True), rel=1e-5)
+    assert episode_return(False) != pytest.approx(episode_return(True), rel=1e-5)
+
+
 def test_set_parameters_errors_on_bad_parameters():
     model = AIF("MlpPolicy", pendulum(), **TINY)
     params = model.get_parameters()

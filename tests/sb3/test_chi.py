@@ -86,6 +86,23 @@ def test_sac_arguments_keep_their_meaning():
     assert model.policy.planner.update == "mirror"
 
 
+def test_a_deterministic_plan_draws_its_alternative_from_the_state_predict_returned():
+    # The mixture proposal's second source is the previous plan: a deterministic predict takes it from its
+    # state (the amortised proposal alone needs none).
+    model = small_chi(seed=0)
+    model.learn(80)
+    obs = np.stack([model.observation_space.sample() for _ in range(2)])
+    cold, state = model.predict(obs, deterministic=True)
+    assert model.policy.proposal == "mixture" and state[0].shape == (2, model.policy.planner.horizon, 1)
+    warm, _ = model.predict(obs, state=state, deterministic=True)
+    assert not np.array_equal(warm, cold)
+    restarted, _ = model.predict(obs, state=state, episode_start=np.array([True, True]), deterministic=True)
+    np.testing.assert_array_equal(restarted, cold)
+    amortised = small_chi(seed=0, proposal="amortised")
+    amortised.learn(80)
+    assert amortised.predict(obs, deterministic=True)[1] is None
+
+
 def test_save_load_identical_predictions(tmp_path):
     model = small_chi(seed=0)
     model.learn(80)
@@ -135,7 +152,11 @@ def test_predict_shapes_and_bounds(planned, deterministic):
     low, high = model.action_space.low, model.action_space.high
     single = model.observation_space.sample()
     action, state = predict(single, deterministic=deterministic)
-    assert action.shape == model.action_space.shape and state is None
+    assert action.shape == model.action_space.shape
+    if planned and deterministic:  # the plan for the next call (the policy keeps a learning-time one)
+        assert state[0].shape == (1, model.policy.planner.horizon, *model.action_space.shape)
+    else:
+        assert state is None
     assert np.all(action >= low) and np.all(action <= high)
     batch = np.stack([model.observation_space.sample() for _ in range(3)])
     actions, _ = predict(batch, deterministic=deterministic)
