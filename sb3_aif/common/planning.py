@@ -38,8 +38,9 @@ def hidden_sizes(value: Any, default: list[int], meaning: str) -> list[int]:
 
 class ModelScoring:
     """Mixin for a policy holding ``ensemble``, ``reward_model`` (or a ``reward_fn``), ``objective``,
-    ``n_particles`` and ``propagation``: the imagination reward, sequence scores, the planning generator and
-    the models' optimizer."""
+    ``n_particles``, ``propagation`` and a ``planner``: the imagination reward, sequence scores, the
+    planning generator, the warm starts (a deterministic ``predict``'s in its ``state``) and the models'
+    optimizer."""
 
     ensemble: GaussianEnsemble
     reward_model: RewardModel | None
@@ -52,6 +53,7 @@ class ModelScoring:
     propagation: str
     compiled_rollout: CompiledRollout | None
     matmul_dtype: th.dtype | None
+    planner: SequencePlanner
 
     def _build_models(
         self,
