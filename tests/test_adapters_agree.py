@@ -68,3 +68,31 @@ def test_plans_are_equal(adapters):
     planner.generator = th.Generator().manual_seed(DETERMINISTIC_SEED)
     trl_action = planner.planning(TensorDict(observation=states, batch_size=[3]))  # env units
     th.testing.assert_close(world_model.unscale_action(sb3_action), trl_action)
+
+
+def test_warm_started_plans_are_equal(adapters):
+    # SB3's deterministic predict carries its plan in `state`, EFEPlanner(warm_start=True) in the
+    # TensorDict: over an episode's first steps both give the same actions and the same carried plans.
+    policy, _, world_model = adapters
+    planner = EFEPlanner(
+        AIFModelEnv(world_model, GymEnv("Pendulum-v1")),
+        objective=policy.objective,
+        planning_horizon=HORIZON,
+        optim_steps=ITERATIONS,
+        num_candidates=CANDIDATES,
+        top_k=TOP_K,
+        propagation=policy.propagation,
+        n_particles=policy.n_particles,
+        warm_start=True,
+    )
+    observations = th.randn(3, 2, 3)  # three steps of two envs
+    state, td = None, TensorDict(plan=th.zeros(2, HORIZON, 1), batch_size=[2])
+    for step, obs in enumerate(observations):
+        first = th.full((2,), step == 0)
+        actions, state = policy.predict(obs.numpy(), state, first.numpy(), deterministic=True)
+        planner.generator = th.Generator().manual_seed(DETERMINISTIC_SEED)
+        td = planner(td.update({"observation": obs, "is_init": first[:, None]}))
+        th.testing.assert_close(td["action"], th.as_tensor(actions))
+        th.testing.assert_close(td["next", "plan"], th.as_tensor(state[0]))
+        td = TensorDict(plan=td["next", "plan"], batch_size=[2])
+    assert td["plan"].abs().sum() > 0

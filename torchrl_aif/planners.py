@@ -14,8 +14,9 @@ from typing import Literal
 import torch as th
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from tensordict.utils import NestedKey
-from torchrl.envs import EnvBase
+from tensordict.utils import NestedKey, unravel_key
+from torchrl.data import Unbounded
+from torchrl.envs import EnvBase, TensorDictPrimer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules.planners import MPCPlannerBase
 
@@ -28,6 +29,7 @@ from aif_core import (
     check_matmul_dtype,
     matmul_precision,
     score_sequences,
+    shift_plan,
 )
 from aif_core.priors import amortised_prior
 from aif_core.rollout import resolve_particles
@@ -49,9 +51,19 @@ class EFEPlanner(MPCPlannerBase):
     sequences with :class:`aif_core.SequencePlanner` (``update="cem"`` or ``"mirror"``); candidates are
     scored by :func:`aif_core.score_sequences` with the :class:`aif_core.Objective` (``"feef"``, ``"efe"``,
     ``"reward"``, ``"variance"`` or ``"info"``). The first step of the final mean is returned, mapped from
-    the core's [-1, 1] onto the action spec's bounds. Planning is stateless between calls (no warm start),
-    so any batch shape can be planned for. The last :class:`aif_core.PlanResult` is kept in ``last_plan``
-    (e.g. its ``kl_init_final``, the CHI diagnostic of Fig. 6.9).
+    the core's [-1, 1] onto the action spec's bounds. The last :class:`aif_core.PlanResult` is kept in
+    ``last_plan`` (e.g. its ``kl_init_final``, the CHI diagnostic of Fig. 6.9).
+
+    **Warm start**: each step's plan starts from the previous one, shifted by a step, as ``sb3_aif.AIF``'s
+    do. By default planning is stateless, as TorchRL's own MPC planners are, so any batch shape can be
+    planned for. With ``warm_start=True`` the planner carries its plan in the TensorDict as a recurrent
+    TorchRL module carries its hidden state: it reads the previous plan, shifted by a step, from
+    ``plan_key`` (*batch, H, A) in the planner's [-1, 1] units; starts from zeros where ``init_key``
+    (:class:`~torchrl.envs.InitTracker`'s ``"is_init"``) marks a new episode or where the TensorDict holds
+    no plan; and writes its own plan, shifted, to ``("next", plan_key)``. The env then needs
+    ``InitTracker()`` and :meth:`make_tensordict_primer` (a ``Collector`` with
+    ``auto_register_policy_transforms=True`` appends both). A few iterations from scratch at every step
+    must find again what the warm start carries over, which can cost much return (the AIF docs measure it).
 
     **Policy prior** (control as hybrid inference, eq. 6.25): with ``policy_prior`` the initial q is
     :func:`aif_core.priors.amortised_prior`: the prior is rolled through the world model for H steps from
@@ -106,6 +118,15 @@ class EFEPlanner(MPCPlannerBase):
             plain sum) without a value network.
         generator (torch.Generator, optional): generator of all draws; defaults to torch's global one.
         action_key (NestedKey): the action entry written. Defaults to ``"action"``.
+        warm_start (bool): carry the plan from step to step in the TensorDict (see above). Defaults to
+            False.
+        plan_key (NestedKey): the entry of the previous plan, read, and of this plan, written under
+            ``"next"``. Defaults to ``"plan"``.
+        init_key (NestedKey): the entry that marks an episode's first step. Defaults to ``"is_init"``.
+        warm_start_share (float): with ``policy_prior``, the share in (0, 1] of the first iteration's
+            candidates drawn around the previous plan, the rest from the prior (``sb3_aif.CHI``'s
+            ``proposal="mixture"``); without a prior, the previous plan is the initial mean. Defaults to
+            0.9, CHI's ``proposal_share``.
 
     Examples:
         >>> import torch
@@ -160,6 +181,10 @@ class EFEPlanner(MPCPlannerBase):
         gamma: float | None = None,
         generator: th.Generator | None = None,
         action_key: NestedKey = "action",
+        warm_start: bool = False,
+        plan_key: NestedKey = "plan",
+        init_key: NestedKey = "is_init",
+        warm_start_share: float = 0.9,
     ) -> None:
         if env.batch_locked:
             raise ValueError(
@@ -226,6 +251,15 @@ class EFEPlanner(MPCPlannerBase):
         self.gamma = gamma
         self.generator = generator
         self.last_plan: PlanResult | None = None
+        if not 0.0 < warm_start_share <= 1.0:
+            raise ValueError(f"warm_start_share must be in (0, 1], got {warm_start_share}")
+        self.warm_start = warm_start
+        self.plan_key = unravel_key(plan_key)
+        self.init_key = unravel_key(init_key)
+        self.warm_start_share = warm_start_share
+        if warm_start:
+            self.in_keys = [*self.in_keys, self.plan_key, self.init_key]
+            self.out_keys = [*self.out_keys, unravel_key(("next", self.plan_key))]
 
     @property
     def planning_horizon(self) -> int:
@@ -321,15 +355,69 @@ class EFEPlanner(MPCPlannerBase):
             std = th.full_like(std, self.sequence_planner.init_std)
         return mean, std
 
+    def make_tensordict_primer(self) -> TensorDictPrimer:
+        """The env transform that registers ``plan_key`` and fills it with zeros at every reset, as
+        :meth:`torchrl.modules.LSTMModule.make_tensordict_primer` does for a hidden state; a primer of no
+        entries when ``warm_start`` is off."""
+        if not self.warm_start:
+            return TensorDictPrimer({}, expand_specs=True)
+        shape = (self.planning_horizon, self.world_model.ensemble.action_dim)
+        return TensorDictPrimer({self.plan_key: Unbounded(shape=shape)}, expand_specs=True)
+
+    def previous_plans(self, tensordict: TensorDictBase, n_batch: int) -> th.Tensor | None:
+        """The (B, H, A) warm starts in ``plan_key``, zero where ``init_key`` marks an episode's first step;
+        None without ``warm_start`` or where the TensorDict holds no plan (``ValueError`` for a plan of
+        another shape or a plan without ``init_key``, which would carry plans across episodes)."""
+        plans = tensordict.get(self.plan_key, None) if self.warm_start else None
+        if plans is None:
+            return None
+        shape = (self.planning_horizon, self.world_model.ensemble.action_dim)
+        if tuple(plans.shape[-2:]) != shape or plans.shape[:-2].numel() != n_batch:
+            raise ValueError(
+                f"{self.plan_key!r} must hold one (H, A) = {shape} plan per start state ({n_batch}), got "
+                f"shape {tuple(plans.shape)}"
+            )
+        is_init = tensordict.get(self.init_key, None)
+        if is_init is None:
+            raise ValueError(
+                f"warm_start reads {self.plan_key!r} but the TensorDict has no {self.init_key!r} to restart "
+                "it at an episode's first step: add torchrl.envs.InitTracker() to the env"
+            )
+        plans = plans.reshape(n_batch, *shape)
+        first = is_init.reshape(n_batch, -1).any(-1)
+        return th.where(first[:, None, None], th.zeros_like(plans), plans)
+
+    def forward(
+        self, tensordict: TensorDictBase, tensordict_out: TensorDictBase | None = None, **kwargs
+    ) -> TensorDictBase:
+        """:class:`~torchrl.modules.planners.MPCPlannerBase`'s step, with the shifted plan written beside
+        the action under ``warm_start``."""
+        if not self.warm_start:
+            return super().forward(tensordict, tensordict_out, **kwargs)
+        action = self.action_spec.project(self.planning(tensordict))
+        # Outside inference mode the shifted plan is an ordinary tensor, safe to store in a buffer.
+        plans = shift_plan(self.last_plan.mean)
+        plans = plans.reshape(*action.shape[:-1], *plans.shape[1:])
+        return self._write_to_tensordict(tensordict, (action, plans), tensordict_out)
+
     def planning(self, tensordict: TensorDictBase) -> th.Tensor:
         states, batch = self._states(tensordict)
+        previous = self.previous_plans(tensordict, states.shape[0])
+        alternative = None
         if self.policy_prior is not None:
             init_mean, init_std = self.prior_moments(tensordict)
+            if previous is not None:
+                alternative = (previous, th.full_like(previous, self.sequence_planner.init_std))
         else:
             init_mean, init_std = self.sequence_planner.initial(states.shape[0], states.device)
+            if previous is not None:
+                init_mean = previous
         # Inference mode skips autograd bookkeeping on every op of the H x I imagined steps.
         with th.inference_mode():
-            result = self.sequence_planner.plan(self._score_fn(states), init_mean, init_std, self.generator)
+            result = self.sequence_planner.plan(
+                self._score_fn(states), init_mean, init_std, self.generator, alternative,
+                self.warm_start_share,
+            )  # fmt: skip
         self.last_plan = result
         warn_non_finite_scores(result.best_score)
         # A clone outside inference mode is an ordinary tensor, safe to store and reuse under autograd.

@@ -9,7 +9,9 @@ pytest.importorskip("torchrl")
 
 from tensordict import TensorDict  # noqa: E402
 from tensordict.nn import TensorDictModule  # noqa: E402
+from torchrl.collectors import Collector  # noqa: E402
 from torchrl.data import Bounded, Categorical, Composite, Unbounded  # noqa: E402
+from torchrl.envs import GymEnv, StepCounter, TransformedEnv  # noqa: E402
 from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, TanhNormal  # noqa: E402
 from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv, MockBatchedUnLockedEnv  # noqa: E402
 
@@ -330,3 +332,106 @@ class TestValueAfterHorizon:
         env, _, planner = _planner(make_world_model, "reward", value_network=too_many, gamma=0.9)
         with pytest.raises(ValueError, match=r"wrote shape \(\d+, 3\)"):
             planner(env.reset(TensorDict(batch_size=[2])))
+
+
+def _core_plan(planner, wm, obs, init_mean, init_std, seed, alternative=None, share=0.9):
+    """The core planner's result from the given initial q, with the adapter's scores and draws."""
+    objective = planner.objective
+    core = SequencePlanner(1, horizon=4, n_candidates=16, n_iterations=2, top_k=4)
+    th.manual_seed(seed)
+    with th.no_grad():
+        return core.plan(
+            lambda a: score_sequences(
+                wm.ensemble, wm.reward_model, objective, obs, a, planner.n_particles,
+                propagation=planner.propagation,
+            ).score,
+            init_mean, init_std, None, alternative, share,
+        )  # fmt: skip
+
+
+class TestWarmStart:
+    def _td(self, env, plans, is_init):
+        td = env.reset(TensorDict({"observation": th.randn(2, 1)}, [2]))
+        td["plan"], td["is_init"] = plans, th.tensor(is_init)[:, None]
+        return td
+
+    def test_plans_from_the_carried_plan_and_restarts_at_episode_starts(self, make_world_model):
+        env, wm, planner = _planner(make_world_model, warm_start=True)
+        plans = 0.6 * th.rand(2, 4, 1) - 0.3
+        td = self._td(env, plans, [True, False])
+        th.manual_seed(3)
+        out = planner(td)
+        # Row 0 starts an episode: zeros; row 1 goes on from its carried plan.
+        init_mean = th.stack([th.zeros(4, 1), plans[1]])
+        result = _core_plan(planner, wm, td["observation"], init_mean, th.ones(2, 4, 1), 3)
+        th.testing.assert_close(out["action"], LOW + 0.5 * (result.mean[:, 0] + 1.0) * (HIGH - LOW))
+        # The plan written for the next step is this one shifted by a step, a zero appended.
+        th.testing.assert_close(out["next", "plan"][:, :3], result.mean[:, 1:])
+        assert (out["next", "plan"][:, 3] == 0).all() and not out["next", "plan"].is_inference()
+
+    def test_the_carried_plan_changes_the_action(self, make_world_model):
+        env, _, planner = _planner(make_world_model, warm_start=True)
+        actions = []
+        for is_init in ([True, True], [False, False]):
+            th.manual_seed(5)
+            actions.append(planner(self._td(env, th.full((2, 4, 1), 0.9), is_init))["action"])
+        assert not th.allclose(actions[0], actions[1])
+
+    def test_with_a_prior_the_carried_plan_is_the_alternative(self, make_world_model):
+        def prior_fn(obs):
+            return 0.3 * obs + 0.2, 0.5 + 0.1 * obs.abs()
+
+        prior = TensorDictModule(prior_fn, ["observation"], ["loc", "scale"])
+        env, wm, planner = _planner(
+            make_world_model, policy_prior=prior, warm_start=True, warm_start_share=0.25
+        )
+        plans = 0.6 * th.rand(2, 4, 1) - 0.3
+        td = self._td(env, plans, [False, True])
+        mean, std = planner.prior_moments(td)
+        th.manual_seed(9)
+        action = planner(td)["action"]
+        warm = th.stack([plans[0], th.zeros(4, 1)])
+        result = _core_plan(planner, wm, td["observation"], mean, std, 9, (warm, th.ones_like(warm)), 0.25)
+        th.testing.assert_close(action, LOW + 0.5 * (result.mean[:, 0] + 1.0) * (HIGH - LOW))
+
+    def test_keys_primer_and_errors(self, make_world_model):
+        env, _, planner = _planner(make_world_model, warm_start=True, plan_key=("aif", "plan"))
+        assert ("aif", "plan") in planner.in_keys and ("next", "aif", "plan") in planner.out_keys
+        primer = planner.make_tensordict_primer()
+        assert primer.primers[("aif", "plan")].shape == (4, 1)
+        td = env.reset(TensorDict({"observation": th.randn(2, 1)}, [2]))
+        assert planner(td.clone())["next", "aif", "plan"].shape == (2, 4, 1)  # no plan yet: a cold start
+        td["aif", "plan"] = th.zeros(2, 4, 1)
+        with pytest.raises(ValueError, match="InitTracker"):
+            planner(td.clone())
+        td["is_init"] = th.zeros(2, 1, dtype=th.bool)
+        td["aif", "plan"] = th.zeros(2, 3, 1)
+        with pytest.raises(ValueError, match=r"one \(H, A\) = \(4, 1\) plan per start state"):
+            planner(td)
+        with pytest.raises(ValueError, match="warm_start_share"):
+            _planner(make_world_model, warm_start=True, warm_start_share=0.0)
+        _, _, stateless = _planner(make_world_model)
+        assert len(stateless.make_tensordict_primer().primers.keys()) == 0
+        assert "plan" not in stateless.in_keys
+
+
+def test_a_collector_carries_the_plan_across_steps_and_restarts_it_per_episode(make_world_model):
+    # A real env, episodes of 4 steps, and the transforms the collector appends from the planner.
+    env = TransformedEnv(GymEnv("Pendulum-v1"), StepCounter(max_steps=4))
+    env.set_seed(0)
+    wm = make_world_model(state_dim=3, action_dim=1, action_spec=env.action_spec)
+    planner = EFEPlanner(
+        AIFModelEnv(wm, env), objective="reward", planning_horizon=5, optim_steps=2, num_candidates=16,
+        top_k=4, warm_start=True,
+    )  # fmt: skip
+    collector = Collector(
+        env, planner, frames_per_batch=10, total_frames=10, auto_register_policy_transforms=True
+    )
+    batch = next(iter(collector))
+    collector.shutdown()
+    first = batch["is_init"].squeeze(-1)
+    assert first.tolist() == [True, False, False, False] * 2 + [True, False]
+    assert (batch["plan"][first] == 0).all() and (batch["plan"][~first] != 0).any()
+    # Within an episode, each step's carried plan is the one the step before wrote.
+    going_on = ~first[1:]
+    th.testing.assert_close(batch["plan"][1:][going_on], batch["next", "plan"][:-1][going_on])
