@@ -46,7 +46,6 @@ from typing import Any
 import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
-from torch.utils.flop_counter import FlopCounterMode
 
 from aif_core import (
     CompiledRollout,
@@ -309,18 +308,6 @@ DECISION_AGENTS = (
 )
 
 
-def decision_flops(policy: Any, obs: th.Tensor) -> int:
-    """FLOPs of the matmuls of one eager ``policy.plan(obs)``, as torch's ``FlopCounterMode`` counts them
-    from the shapes of every product the plan runs (2 per multiply-add; elementwise work is not counted)."""
-    rollout, policy.compiled_rollout = policy.compiled_rollout, None
-    try:
-        with FlopCounterMode(display=False) as counter:
-            policy.plan(obs)
-    finally:
-        policy.compiled_rollout = rollout
-    return int(counter.get_total_flops())
-
-
 def decision_times(
     algorithm: str, task: str, profile: str = "cpu", plans: int = 10, device: str = "cpu"
 ) -> dict[str, Any]:
@@ -332,16 +319,18 @@ def decision_times(
     a fresh machine) less the first eager plan of another, and ``break_even_plans`` the plans after which
     the compiled path has saved that time (None when it is not faster). ``warm_start_s`` is the first
     compiled plan of a fresh process whose on-disk caches hold these shapes (this process fills them).
-    ``flops`` counts the matmuls of one plan (:func:`decision_flops`) and ``peak_flops`` is the fp32 matmul
-    peak (:func:`peak_matmul_flops`) measured on the same thread just before the timed plans, so that the
-    share of the peak a compiled plan reaches is a ratio of two numbers of this run. ``floor_ms`` is the
-    same plan's products alone, replayed back to back at their shapes
-    (:mod:`benchmarks.studies.matmul_floor`), timed beside that peak: no plan of these sizes beats it.
+    ``flops`` counts the matmuls of one plan, 2 per multiply-add of every product an eager plan runs
+    (:func:`benchmarks.studies.matmul_floor.recorded_products`; elementwise work is not counted), and
+    ``peak_flops`` is the fp32 matmul peak (:func:`peak_matmul_flops`) measured on the same thread just
+    before the timed plans, so that the share of the peak a compiled plan reaches is a ratio of two numbers
+    of this run. ``floor_ms`` is the same products alone, replayed back to back at their shapes, timed
+    beside that peak: no plan of these sizes beats it.
     """
     policy, obs, env = benchmark_agent(algorithm, task, profile, device)
 
     plan_seconds(policy, obs)  # warm-up
-    flops = decision_flops(policy, obs)
+    products = recorded_products(policy, obs)
+    flops = sum(p.flops for p in products)
     # A cold compile, as on a fresh machine: a fresh process (dynamo's in-process cache would hold an
     # earlier agent's graph of the same shapes) with an empty inductor cache folder, against that process'
     # first eager plan.
@@ -354,7 +343,6 @@ def decision_times(
     policy.compiled_rollout = CompiledRollout()
     plan_seconds(policy, obs)  # compiles (or loads) in this process
     peak = peak_matmul_flops(device=device)["flops"]
-    products = recorded_products(policy, obs)
     floor_s = floor_seconds(products, device=device)
     eager, compiled, low = [], [], []
     for _ in range(plans):
@@ -380,8 +368,7 @@ def decision_times(
         peak_flops=peak,
         compiled_peak_share=flops / (compiled_ms / 1e3) / peak,
         floor_ms=1e3 * floor_s,
-        floor_flops=sum(p.flops for p in products),
-        floor_peak_share=sum(p.flops for p in products) / floor_s / peak,
+        floor_peak_share=flops / floor_s / peak,
         bfloat16_ms=bfloat16_ms,
         bfloat16_speedup=eager_ms / bfloat16_ms,
         compile_s=compile_s,

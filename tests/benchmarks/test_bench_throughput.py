@@ -64,7 +64,7 @@ def one_thread(threads):
 
 def test_a_decisions_flops_are_those_of_its_models_at_the_planners_sizes(one_thread) -> None:
     from benchmarks.studies.agent_timing import benchmark_agent
-    from benchmarks.studies.throughput import decision_flops
+    from benchmarks.studies.matmul_floor import recorded_products
 
     policy, obs, env = benchmark_agent("aif", "half_cheetah_run", "test", "cpu")
     env.close()
@@ -78,19 +78,22 @@ def test_a_decisions_flops_are_those_of_its_models_at_the_planners_sizes(one_thr
         + policy.reward_model.matmul_flops(rows)
     )
     assert policy.objective.uses_members and policy.propagation == "mean"
-    assert decision_flops(policy, obs) == planner.n_iterations * planner.horizon * step
-    assert policy.compiled_rollout is None  # counted on the eager plan, the policy's rollout restored
+    flops = sum(p.flops for p in recorded_products(policy, obs))
+    assert flops == planner.n_iterations * planner.horizon * step
 
 
 def test_the_recorded_products_of_a_plan_are_those_flopcountermode_counts(one_thread) -> None:
+    from torch.utils.flop_counter import FlopCounterMode
+
     from benchmarks.studies.agent_timing import benchmark_agent
     from benchmarks.studies.matmul_floor import recorded_products
-    from benchmarks.studies.throughput import decision_flops
 
     policy, obs, env = benchmark_agent("aif", "half_cheetah_run", "test", "cpu")
     env.close()
     products = recorded_products(policy, obs)
-    assert sum(p.flops for p in products) == decision_flops(policy, obs)
+    with FlopCounterMode(display=False) as counter:  # the same eager plan, counted by torch
+        policy.plan(obs)
+    assert sum(p.flops for p in products) == counter.get_total_flops()
     # The ensemble's layers are batched over its members, the reward model's are nn.Linear's.
     assert {len(p.a_shape) for p in products} == {2, 3}
     assert policy.compiled_rollout is None
@@ -150,7 +153,7 @@ def test_decision_times_compare_eager_and_compiled_plans_of_a_benchmark_agent(on
     saved = result["eager_ms"] - result["compiled_ms"]
     assert (result["break_even_plans"] is None) == (saved <= 0)
     # The products alone are a part of the eager plan, with the same count of FLOPs.
-    assert 0 < result["floor_ms"] < result["eager_ms"] and result["floor_flops"] == result["flops"]
+    assert 0 < result["floor_ms"] < result["eager_ms"]
     assert result["floor_peak_share"] == result["flops"] / (result["floor_ms"] / 1e3) / result["peak_flops"]
 
 
