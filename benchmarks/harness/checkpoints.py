@@ -123,16 +123,11 @@ def load(path: Path, env: ResetSnapshot, device: str) -> tuple[BaseAlgorithm, di
     :return: the model, the ``place`` given to :func:`save`, and whether the replayed reset gave the
         saved last observation (the resumed steps then repeat the uninterrupted ones).
     """
-    with open(path, "rb") as f:
-        payload = pickle.load(f)
+    payload = _read(path)
     model = payload["model_class"].load(
         io.BytesIO(payload["model"]), env=env, device=device, force_reset=False
     )
-    if "replay_buffer_zlib" in payload:
-        buffer = zlib.decompress(payload["replay_buffer_zlib"])
-    else:  # written before the buffer was compressed
-        buffer = payload["replay_buffer"]
-    model.load_replay_buffer(io.BytesIO(buffer))
+    model.load_replay_buffer(io.BytesIO(_buffer(payload)))
     obs = env.replay_reset(payload["env_rng"])
     exact = model._last_obs is not None and np.array_equal(np.asarray(model._last_obs)[0], obs)
     if not exact:
@@ -140,3 +135,24 @@ def load(path: Path, env: ResetSnapshot, device: str) -> tuple[BaseAlgorithm, di
     model.action_space._np_random = payload["action_space_rng"]  # gymnasium spaces have no setter
     _set_random_states(payload["random"])  # last: loading the model seeds the global generators
     return model, payload["place"], bool(exact)
+
+
+def read_model(path: Path, device: str = "cpu") -> BaseAlgorithm:
+    """The model of a checkpoint with its replay buffer and no env, to study (nothing is resumed or
+    reseeded). **Load only checkpoints you wrote**, as for :func:`load`."""
+    payload = _read(path)
+    model = payload["model_class"].load(io.BytesIO(payload["model"]), device=device)
+    model.load_replay_buffer(io.BytesIO(_buffer(payload)))
+    return model
+
+
+def _read(path: Path) -> dict[str, Any]:
+    with open(path, "rb") as f:
+        return pickle.load(f)
+
+
+def _buffer(payload: dict[str, Any]) -> bytes:
+    """The replay buffer's bytes as SB3's ``save_replay_buffer`` wrote them."""
+    if "replay_buffer_zlib" in payload:
+        return zlib.decompress(payload["replay_buffer_zlib"])
+    return payload["replay_buffer"]  # written before the buffer was compressed
