@@ -34,8 +34,13 @@ def adapters():
     env = GymEnv("Pendulum-v1")
     # The very same modules behind both adapters.
     world_model = EnsembleWorldModel(policy.ensemble, policy.reward_model, action_spec=env.action_spec)
-    planner = EFEPlanner(
-        AIFModelEnv(world_model, env),
+    return policy, planner_like(policy, world_model), world_model
+
+
+def planner_like(policy, world_model, **kwargs) -> EFEPlanner:
+    """An EFEPlanner with the SB3 policy's objective, planner sizes and particles."""
+    return EFEPlanner(
+        AIFModelEnv(world_model, GymEnv("Pendulum-v1")),
         objective=policy.objective,
         planning_horizon=HORIZON,
         optim_steps=ITERATIONS,
@@ -43,8 +48,8 @@ def adapters():
         top_k=TOP_K,
         propagation=policy.propagation,
         n_particles=policy.n_particles,
+        **kwargs,
     )
-    return policy, planner, world_model
 
 
 def test_scores_are_equal(adapters):
@@ -74,17 +79,7 @@ def test_warm_started_plans_are_equal(adapters):
     # SB3's deterministic predict carries its plan in `state`, EFEPlanner(warm_start=True) in the
     # TensorDict: over an episode's first steps both give the same actions and the same carried plans.
     policy, _, world_model = adapters
-    planner = EFEPlanner(
-        AIFModelEnv(world_model, GymEnv("Pendulum-v1")),
-        objective=policy.objective,
-        planning_horizon=HORIZON,
-        optim_steps=ITERATIONS,
-        num_candidates=CANDIDATES,
-        top_k=TOP_K,
-        propagation=policy.propagation,
-        n_particles=policy.n_particles,
-        warm_start=True,
-    )
+    planner = planner_like(policy, world_model, warm_start=True)
     observations = th.randn(3, 2, 3)  # three steps of two envs
     state, td = None, TensorDict(plan=th.zeros(2, HORIZON, 1), batch_size=[2])
     for step, obs in enumerate(observations):
