@@ -9,6 +9,7 @@ No imagined step creates a TensorDict, which is what makes it faster than rollin
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Literal
 
 import torch as th
@@ -366,10 +367,22 @@ class EFEPlanner(MPCPlannerBase):
 
     def previous_plans(self, tensordict: TensorDictBase, n_batch: int) -> th.Tensor | None:
         """The (B, H, A) warm starts in ``plan_key``, zero where ``init_key`` marks an episode's first step;
-        None without ``warm_start`` or where the TensorDict holds no plan (``ValueError`` for a plan of
-        another shape or a plan without ``init_key``, which would carry plans across episodes)."""
-        plans = tensordict.get(self.plan_key, None) if self.warm_start else None
+        None without ``warm_start`` or where the TensorDict holds no plan, with a warning after the first
+        plan (the env lacks the primer); ``ValueError`` for a plan of another shape or a plan without
+        ``init_key``, which would carry plans across episodes."""
+        if not self.warm_start:
+            return None
+        plans = tensordict.get(self.plan_key, None)
         if plans is None:
+            if self.last_plan is not None:
+                # An env with the primer holds the entry from its first reset on: without it, every plan
+                # would start from zeros while warm_start says otherwise.
+                warnings.warn(
+                    f"warm_start is on but the TensorDict holds no {self.plan_key!r} after the first plan, "
+                    "so each plan starts from zeros: append planner.make_tensordict_primer() and "
+                    "InitTracker() to the env (or give the Collector auto_register_policy_transforms=True)",
+                    stacklevel=4,
+                )
             return None
         shape = (self.planning_horizon, self.world_model.ensemble.action_dim)
         if tuple(plans.shape[-2:]) != shape or plans.shape[:-2].numel() != n_batch:

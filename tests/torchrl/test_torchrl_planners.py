@@ -401,6 +401,8 @@ class TestWarmStart:
         assert primer.primers[("aif", "plan")].shape == (4, 1)
         td = env.reset(TensorDict({"observation": th.randn(2, 1)}, [2]))
         assert planner(td.clone())["next", "aif", "plan"].shape == (2, 4, 1)  # no plan yet: a cold start
+        with pytest.warns(UserWarning, match="make_tensordict_primer"):  # and again: no primer on the env
+            planner(td.clone())
         td["aif", "plan"] = th.zeros(2, 4, 1)
         with pytest.raises(ValueError, match="InitTracker"):
             planner(td.clone())
