@@ -260,8 +260,10 @@ def plot_curves(
         ax.axis("off")
     agents = list(dict.fromkeys(a.agent for a in anchors))
     marker = {agent: "os^Dv<>ph"[k % 9] for k, agent in enumerate(agents)}  # one marker per agent
-    ours = sorted({j.start["algorithm"] for task_jobs in by_task.values() for j in task_jobs})
-    color = {algorithm: f"C{k % 10}" for k, algorithm in enumerate(ours)}  # one colour per agent, every panel
+    # One colour per agent, on every panel and in every report: the suite's order, then any other agent.
+    ran = sorted({j.start["algorithm"] for task_jobs in by_task.values() for j in task_jobs})
+    ours = list(dict.fromkeys([*SUITES["standard"].algorithms, *ran]))
+    color = {algorithm: f"C{k % 10}" for k, algorithm in enumerate(ours)}
     for ax, task in zip(axes.flat, tasks):
         jobs = [j for j in by_task[task] if j.evals]
         budget = PROFILES[profile].settings(task, "standard").env_steps
