@@ -366,10 +366,17 @@ class EFEPlanner(MPCPlannerBase):
         return TensorDictPrimer({self.plan_key: Unbounded(shape=shape)}, expand_specs=True)
 
     def previous_plans(self, tensordict: TensorDictBase, n_batch: int) -> th.Tensor | None:
-        """The (B, H, A) warm starts in ``plan_key``, zero where ``init_key`` marks an episode's first step;
-        None without ``warm_start`` or where the TensorDict holds no plan, with a warning after the first
-        plan (the env lacks the primer); ``ValueError`` for a plan of another shape or a plan without
-        ``init_key``, which would carry plans across episodes."""
+        """The (B, H, A) warm starts in ``plan_key``, zero where ``init_key`` marks an episode's first step.
+
+        Args:
+            tensordict (TensorDictBase): the planner's input.
+            n_batch (int): B, the start states it holds.
+
+        Returns:
+            None without ``warm_start`` or where the TensorDict holds no plan, with a warning after the
+            first plan (the env lacks the primer). ``ValueError`` for a plan of another shape or a plan
+            without ``init_key``, which would carry plans across episodes.
+        """
         if not self.warm_start:
             return None
         plans = tensordict.get(self.plan_key, None)

@@ -139,7 +139,11 @@ def load(path: Path, env: ResetSnapshot, device: str) -> tuple[BaseAlgorithm, di
 
 def read_model(path: Path, device: str = "cpu") -> BaseAlgorithm:
     """The model of a checkpoint with its replay buffer and no env, to study (nothing is resumed or
-    reseeded). **Load only checkpoints you wrote**, as for :func:`load`."""
+    reseeded). **Load only checkpoints you wrote**, as for :func:`load`.
+
+    :param path: the checkpoint file.
+    :param device: torch device of the model.
+    """
     payload = _read(path)
     model = payload["model_class"].load(io.BytesIO(payload["model"]), device=device)
     model.load_replay_buffer(io.BytesIO(_buffer(payload)))
@@ -147,6 +151,7 @@ def read_model(path: Path, device: str = "cpu") -> BaseAlgorithm:
 
 
 def _read(path: Path) -> dict[str, Any]:
+    """The checkpoint's payload, as :func:`save` pickled it."""
     with open(path, "rb") as f:
         return pickle.load(f)
 

@@ -40,7 +40,12 @@ FIRST_SEED = 100
 
 
 def discounted_to_go(rewards: np.ndarray, gamma: float) -> np.ndarray:
-    """G_t = sum_k gamma^k r_{t+k} to the episode's end, for every t of one episode's (T,) rewards."""
+    """G_t = sum_k gamma^k r_{t+k} to the episode's end, for every t.
+
+    :param rewards: one episode's (T,) rewards, in time order.
+    :param gamma: the discount.
+    :return: (T,) returns.
+    """
     out, running = np.zeros(len(rewards)), 0.0
     for t in range(len(rewards) - 1, -1, -1):
         running = rewards[t] + gamma * running
@@ -50,7 +55,10 @@ def discounted_to_go(rewards: np.ndarray, gamma: float) -> np.ndarray:
 
 def buffer_episodes(model: BaseAlgorithm) -> list[tuple[np.ndarray, np.ndarray]]:
     """The (observations, rewards) of each whole episode in the replay buffer (env 0), oldest first: the
-    rows up to its last episode end, split at every end (``dones``, truncations included)."""
+    rows up to its last episode end, split at every end (``dones``, truncations included).
+
+    :param model: an off-policy SB3 model with its replay buffer (``ValueError`` once it has wrapped).
+    """
     buffer = model.replay_buffer
     if buffer.full:
         raise ValueError("the replay buffer has wrapped around: its oldest episodes are cut")
@@ -60,14 +68,20 @@ def buffer_episodes(model: BaseAlgorithm) -> list[tuple[np.ndarray, np.ndarray]]
 
 
 def _mean_value(model: BaseAlgorithm, observations: np.ndarray) -> float:
+    """The mean of min_i Q_i(s, mu(s)) over (N, S) observations."""
     with th.no_grad():
         states = th.as_tensor(observations, dtype=th.float32, device=model.device)
         return float(model.policy.value(states).mean())
 
 
 def actor_episode(model: BaseAlgorithm, env: gym.Env, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """One episode of SAC's actor alone (its deterministic, squashed mean action): (observations,
-    rewards)."""
+    """One episode of SAC's actor alone, acting with its deterministic, squashed mean action.
+
+    :param model: the CHI model whose actor acts.
+    :param env: an env of its task.
+    :param seed: the env's seed for the episode's reset.
+    :return: the episode's (T, S) observations and (T,) rewards.
+    """
     obs, _ = env.reset(seed=seed)
     observations, rewards = [], []
     done = False
@@ -121,7 +135,11 @@ def calibration(
 
 
 def markdown(result: dict[str, Any], source: str) -> str:
-    """The calibration as a markdown table."""
+    """The calibration as a markdown table.
+
+    :param result: :func:`calibration`'s result.
+    :param source: what was calibrated, for the title (task, profile, checkpoint).
+    """
     lines = [
         f"# Critic calibration: {source}",
         "",
