@@ -19,7 +19,8 @@ things:
   rank correlation of imagined and real return says whether the model's optimism follows the real return.
 
 Run ``python -m benchmarks.studies.falls`` (default: the ch6 suite's Half-Cheetah run at the cpu profile);
-it writes ``falls.md`` and ``falls.json`` beside the task's job folders.
+it writes ``falls.md`` and ``falls.json`` beside the task's job folders, in
+``<suite>/<profile>/<task>/``.
 """
 
 from __future__ import annotations
@@ -189,7 +190,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--profile", default="cpu")
     args = parser.parse_args(argv)
     result = study(args.results_dir, args.suite, args.task, args.profile)
-    folder = args.results_dir / args.suite / args.profile
+    folder = args.results_dir / args.suite / args.profile / args.task  # beside the task's job folders
     (folder / "falls.json").write_text(json.dumps(result, indent=1) + "\n")
     (folder / "falls.md").write_text(markdown(result))
     print(markdown(result))
