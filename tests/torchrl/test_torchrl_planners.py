@@ -94,6 +94,21 @@ class TestPlannerContract:
             EFEPlanner(ContinuousActionVecMockEnv(), wm)
 
 
+def _core_plan(planner, wm, obs, init_mean, init_std, seed, alternative=None, share=0.9, update="cem"):
+    """The core planner's result from the given initial q, with the adapter's scores and draws."""
+    objective = planner.objective
+    core = SequencePlanner(1, horizon=4, n_candidates=16, n_iterations=2, update=update, top_k=4)
+    th.manual_seed(seed)
+    with th.no_grad():
+        return core.plan(
+            lambda a: score_sequences(
+                wm.ensemble, wm.reward_model, objective, obs, a, planner.n_particles,
+                propagation=planner.propagation,
+            ).score,
+            init_mean, init_std, None, alternative, share,
+        )  # fmt: skip
+
+
 class TestMathsLivesOnce:
     @pytest.mark.parametrize("objective", ["feef", "efe", "variance", "info"])
     @pytest.mark.parametrize(("propagation", "n_particles"), [("mixture", 2), ("mean", 8), ("ts", 4)])
@@ -120,24 +135,9 @@ class TestMathsLivesOnce:
         td = env.reset(TensorDict({"observation": th.randn(3, 1)}, [3]))
         th.manual_seed(11)
         action = planner(td)["action"]
-        core_planner = SequencePlanner(1, horizon=4, n_candidates=16, n_iterations=2, update=update, top_k=4)
-        obs, objective = td["observation"], Objective("feef")
-        th.manual_seed(11)
-        with th.no_grad():
-            result = core_planner.plan(
-                lambda a: (
-                    score_sequences(
-                        wm.ensemble,
-                        wm.reward_model,
-                        objective,
-                        obs,
-                        a,
-                        planner.n_particles,
-                        propagation=planner.propagation,
-                    ).score
-                ),
-                *core_planner.initial(3),
-            )
+        result = _core_plan(
+            planner, wm, td["observation"], th.zeros(3, 4, 1), th.ones(3, 4, 1), 11, update=update
+        )
         th.testing.assert_close(action, LOW + 0.5 * (result.mean[:, 0] + 1.0) * (HIGH - LOW))
 
 
@@ -332,21 +332,6 @@ class TestValueAfterHorizon:
         env, _, planner = _planner(make_world_model, "reward", value_network=too_many, gamma=0.9)
         with pytest.raises(ValueError, match=r"wrote shape \(\d+, 3\)"):
             planner(env.reset(TensorDict(batch_size=[2])))
-
-
-def _core_plan(planner, wm, obs, init_mean, init_std, seed, alternative=None, share=0.9):
-    """The core planner's result from the given initial q, with the adapter's scores and draws."""
-    objective = planner.objective
-    core = SequencePlanner(1, horizon=4, n_candidates=16, n_iterations=2, top_k=4)
-    th.manual_seed(seed)
-    with th.no_grad():
-        return core.plan(
-            lambda a: score_sequences(
-                wm.ensemble, wm.reward_model, objective, obs, a, planner.n_particles,
-                propagation=planner.propagation,
-            ).score,
-            init_mean, init_std, None, alternative, share,
-        )  # fmt: skip
 
 
 class TestWarmStart:
