@@ -31,6 +31,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from aif_core.value import extrinsic_returns
 from benchmarks.harness.checkpoints import read_model
 from benchmarks.suites.profiles import PROFILES
 from benchmarks.suites.tasks import TASKS, make_env
@@ -40,17 +41,16 @@ FIRST_SEED = 100
 
 
 def discounted_to_go(rewards: np.ndarray, gamma: float) -> np.ndarray:
-    """G_t = sum_k gamma^k r_{t+k} to the episode's end, for every t.
+    """G_t = sum_k gamma^k r_{t+k} to the episode's end, for every t: the core's
+    :func:`aif_core.value.extrinsic_returns` with nothing after the end.
 
     :param rewards: one episode's (T,) rewards, in time order.
-    :param gamma: the discount.
+    :param gamma: the discount, in [0, 1).
     :return: (T,) returns.
     """
-    out, running = np.zeros(len(rewards)), 0.0
-    for t in range(len(rewards) - 1, -1, -1):
-        running = rewards[t] + gamma * running
-        out[t] = running
-    return out
+    values = th.as_tensor(rewards, dtype=th.float64)[:, None]
+    returns = extrinsic_returns(values, th.zeros_like(values, dtype=th.bool), gamma, th.zeros_like(values))
+    return returns[:, 0].numpy()
 
 
 def buffer_episodes(model: BaseAlgorithm) -> list[tuple[np.ndarray, np.ndarray]]:
